@@ -1,0 +1,1 @@
+"""The lab: scenarios, datasets, scoring, plots and the command line."""

@@ -1,0 +1,1 @@
+"""The robot's mind: factor graph, baselines, data association, planner (not built yet)."""
