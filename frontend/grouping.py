@@ -1,0 +1,165 @@
+"""Grouping echo peaks across the four channels: one group per virtual source (thesis 3.2.1).
+
+`group_lockstep` is the thesis's search (appendix A.3, find_peak_group): walk the channels in
+lockstep; at the first peak in any channel take every channel's next peak; keep the four if
+they lie within the window, else drop the earliest and go on. It assumes no two echoes share
+a window.
+
+`group_consistent` drops that assumption. For every peak of the first channel it tries each
+combination of peaks in the other channels that the array's geometry allows (no two arrivals
+further apart than the microphones are), locates the virtual source of each, and keeps the
+combinations whose range residual is consistent with the timing noise. Peaks are then handed
+out best residual first, each at most once, so two echoes in one window are resolved into
+two groups when the data allow it and otherwise dropped, never merged into one wrong wall.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from frontend.localization import Located, locate
+
+#: Thesis appendix A.3: the grouping window (array_thresh) and the search's end
+#: (finish_thresh, 6 m of path at 44.1 kHz and 343 m/s), in samples.
+THESIS_WINDOW_SAMPLES = 25
+THESIS_LIMIT_SAMPLES = 771
+#: Largest number of candidates per channel considered for one anchor peak.
+MAX_CANDIDATES = 3
+#: Chi-square gate of a group's range residual (1 degree of freedom for 4 microphones).
+CHI2_GATE = 16.0
+
+
+def group_lockstep(
+    peak_samples: Sequence[NDArray[np.int64]],
+    window: int = THESIS_WINDOW_SAMPLES,
+    limit: int = THESIS_LIMIT_SAMPLES,
+) -> list[NDArray[np.int64]]:
+    """The thesis's lockstep grouping of integer peak positions, one sorted array per channel.
+
+    Returns the groups in order of arrival, each an array of one peak position per channel.
+    """
+    remaining = [sorted(int(k) for k in channel) for channel in peak_samples]
+    groups: list[NDArray[np.int64]] = []
+    while True:
+        starts = [channel[0] for channel in remaining if channel]
+        if not starts:
+            return groups
+        first = min(starts)
+        if first >= limit:
+            return groups
+        if not all(remaining):  # a channel has no peak left: the first peak cannot be grouped
+            _drop_first_at(remaining, first)
+            continue
+        candidate = [channel[0] for channel in remaining]
+        if max(candidate) - min(candidate) < window:
+            groups.append(np.array(candidate, dtype=np.int64))
+            for channel in remaining:
+                channel.pop(0)
+        else:
+            _drop_first_at(remaining, first)
+
+
+def _drop_first_at(remaining: list[list[int]], sample: int) -> None:
+    """Drop the peak at `sample` from the lowest-numbered channel that has it (A.3's min)."""
+    for channel in remaining:
+        if channel and channel[0] == sample:
+            channel.pop(0)
+            return
+
+
+@dataclass(frozen=True, eq=False)
+class Groups:
+    """Peak groups found by `group_consistent`.
+
+    Attributes
+    ----------
+    delays_samples : (G, M) array
+        One arrival per channel for each group.
+    peak_index : (G, M) int array
+        Which peak of each channel's list the arrival is.
+    located : Located
+        The virtual source of each group, as localized while grouping.
+    """
+
+    delays_samples: NDArray[np.float64]
+    peak_index: NDArray[np.int64]
+    located: Located
+
+    def __len__(self) -> int:
+        return int(self.delays_samples.shape[0])
+
+
+def group_consistent(
+    delays_samples: Sequence[NDArray[np.float64]],
+    sigma_samples: Sequence[NDArray[np.float64]],
+    microphones: NDArray[np.float64],
+    samples_per_metre: float,
+    chi2_gate: float = CHI2_GATE,
+) -> Groups:
+    """Groups of one peak per channel that a single point source explains.
+
+    Parameters
+    ----------
+    delays_samples : M arrays
+        Peak arrival times of each channel (samples).
+    sigma_samples : M arrays
+        Timing standard deviation of each of those peaks (samples).
+    microphones : (M, 3) array
+        Robot frame (m).
+    samples_per_metre : float
+        fs / c.
+    """
+    n_channels = len(delays_samples)
+    spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
+    # For each peak of channel 0, the nearest few peaks of every other channel that the
+    # array's size allows (|r_0 - r_j| <= |m_0 - m_j| plus a sample of slack).
+    candidates = []
+    for channel in range(1, n_channels):
+        gap = np.abs(delays_samples[0][:, None] - delays_samples[channel][None, :])
+        nearest = np.argsort(gap, axis=1)[:, :MAX_CANDIDATES]
+        allowed = np.take_along_axis(gap, nearest, axis=1) <= spacing[0, channel] + 1.0
+        candidates.append([row[ok].tolist() for row, ok in zip(nearest, allowed)])
+    combos: list[tuple[int, ...]] = []
+    for anchor in range(len(delays_samples[0])):
+        combos.extend(itertools.product([anchor], *(options[anchor] for options in candidates)))
+    if not combos:
+        return _empty_groups(n_channels)
+    index = np.array(combos, dtype=np.int64)  # (C, M)
+    times = np.stack([delays_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
+    # no two arrivals of one source further apart than their microphones (|r_i - r_j| <= |m_i - m_j|)
+    feasible = np.all(np.abs(times[:, :, None] - times[:, None, :]) <= spacing[None] + 1.0, axis=(1, 2))
+    index, times = index[feasible], times[feasible]
+    if index.size == 0:
+        return _empty_groups(n_channels)
+    sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
+    located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
+    order = np.argsort(located.chi2)
+    used = [set() for _ in range(n_channels)]
+    chosen = []
+    for c in order:
+        if located.chi2[c] > chi2_gate:
+            break
+        if any(int(index[c, ch]) in used[ch] for ch in range(n_channels)):
+            continue
+        chosen.append(c)
+        for ch in range(n_channels):
+            used[ch].add(int(index[c, ch]))
+    chosen = np.array(sorted(chosen, key=lambda c: times[c].mean()), dtype=np.int64)
+    return Groups(
+        delays_samples=times[chosen],
+        peak_index=index[chosen],
+        located=Located(located.positions[chosen], located.covariances[chosen], located.chi2[chosen]),
+    )
+
+
+def _empty_groups(n_channels: int) -> Groups:
+    return Groups(
+        delays_samples=np.zeros((0, n_channels)),
+        peak_index=np.zeros((0, n_channels), dtype=np.int64),
+        located=Located(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)),
+    )

@@ -1,0 +1,96 @@
+"""Virtual (image) source localization from the four ranges of one peak group (thesis 3.2.2).
+
+`locate_thesis` is the thesis's closed form (eqs. 3.6-3.8, z from appendix A.3), which holds
+for the regular tetrahedron of thesis section 3.2.2 only. `locate` is exact for any array: a
+linear solve of the differenced range equations, then Gauss-Newton on all ranges, with the
+position covariance propagated from the range variances.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+GAUSS_NEWTON_ITERATIONS = 4
+
+
+def locate_thesis(ranges_m: ArrayLike, edge_m: float) -> NDArray[np.float64]:
+    """The thesis's closed form: virtual source (x, y, z) in the robot frame from r1..r4.
+
+    Parameters
+    ----------
+    ranges_m : (..., 4) array
+        Path lengths r_i to microphones M1..M4 (m).
+    edge_m : float
+        Tetrahedron edge a (m).
+    """
+    r = np.asarray(ranges_m, dtype=np.float64)
+    a = edge_m
+    r1 = r[..., 0]
+    d21, d31, d41 = r[..., 1] - r1, r[..., 2] - r1, r[..., 3] - r1
+    y = (-2 * r1 * (d31 - d41) + d31**2 - d41**2) / (2 * a)  # eq. 3.6
+    x = (2 * r1 * (d41 + d31 - 2 * d21) + d41**2 + d31**2 - 2 * d21**2) / (-2 * np.sqrt(3) * a)  # eq. 3.8
+    z = (2 * d21 * r1 + d21**2 - 2 * np.sqrt(3) / 3 * a * x + a**2 / 3) / (2 * np.sqrt(6) / 3 * a)  # A.3
+    return np.stack([x, y, z], axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class Located:
+    """Virtual sources of G peak groups.
+
+    Attributes
+    ----------
+    positions : (G, 3) array
+        Robot frame (m).
+    covariances : (G, 3, 3) array
+        Position covariance (m^2) from the range standard deviations.
+    chi2 : (G,) array
+        Weighted sum of squared range residuals (M - 3 degrees of freedom).
+    """
+
+    positions: NDArray[np.float64]
+    covariances: NDArray[np.float64]
+    chi2: NDArray[np.float64]
+
+
+def locate(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike) -> Located:
+    """Least-squares virtual sources of G groups of M >= 4 ranges each.
+
+    Parameters
+    ----------
+    ranges_m : (G, M) array
+        Path length from the virtual source to each microphone (m).
+    microphones : (M, 3) array
+        Microphone positions, robot frame (m).
+    range_sigma_m : (G, M) array or float
+        Standard deviation of each range (m).
+    """
+    r = np.atleast_2d(np.asarray(ranges_m, dtype=np.float64))
+    mics = np.asarray(microphones, dtype=np.float64)
+    sigma = np.broadcast_to(np.asarray(range_sigma_m, dtype=np.float64), r.shape)
+    weights = 1.0 / sigma**2
+    # Linear start: |v - m_i|^2 - |v - m_0|^2 = r_i^2 - r_0^2 is linear in v.
+    design = 2.0 * (mics[1:] - mics[0])  # (M-1, 3)
+    rhs = (np.sum(mics[1:] ** 2, axis=1) - np.sum(mics[0] ** 2))[None, :] - (r[:, 1:] ** 2 - r[:, :1] ** 2)
+    position = np.linalg.lstsq(design, rhs.T, rcond=None)[0].T  # (G, 3)
+    for _ in range(GAUSS_NEWTON_ITERATIONS):
+        position, jacobian, residual = _gauss_newton_step(position, mics, r, weights)
+    _, jacobian, residual = _gauss_newton_step(position, mics, r, weights, step=False)
+    information = np.einsum("gmi,gm,gmj->gij", jacobian, weights, jacobian)
+    covariances = np.linalg.inv(information)
+    chi2 = np.sum(weights * residual**2, axis=1)
+    return Located(positions=position, covariances=covariances, chi2=chi2)
+
+
+def _gauss_newton_step(position, mics, ranges, weights, step=True):
+    offset = position[:, None, :] - mics[None, :, :]  # (G, M, 3)
+    predicted = np.linalg.norm(offset, axis=-1)
+    jacobian = offset / np.maximum(predicted, 1e-12)[..., None]
+    residual = ranges - predicted
+    if not step:
+        return position, jacobian, residual
+    normal = np.einsum("gmi,gm,gmj->gij", jacobian, weights, jacobian)
+    gradient = np.einsum("gmi,gm,gm->gi", jacobian, weights, residual)
+    return position + np.linalg.solve(normal, gradient[..., None])[..., 0], jacobian, residual

@@ -1,0 +1,173 @@
+"""Maximum length sequences and their deconvolution (thesis section 2.2, appendix A.4).
+
+The sequence is generated exactly as the thesis's `mls_new`: a Fibonacci shift register
+started all ones, the tap row's XOR fed in at the front, the last stage read out, and bits
+mapped 1 -> +1, 0 -> -1. Deconvolution of one steady-state period is offered twice: circular
+cross-correlation by FFT, and the Cohn-Lempel fast M-sequence transform (a permuted fast
+Walsh-Hadamard transform). Both remove the MLS's -1/N autocorrelation floor exactly.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from frontend.errors import AcousticSlamError
+
+MIN_ORDER = 3
+MAX_ORDER = 18
+
+#: Tap rows of the thesis's `mls_new` (1-based register stages that are XORed), by order.
+#: The seed's rows for orders 16, 17 and 18 have one entry more than the register has stages
+#: (a transcription fault: MATLAB would refuse `taps.*m`). Those three use known primitive
+#: polynomials instead: x^16 + x^15 + x^13 + x^4 + 1, x^17 + x^14 + 1, x^18 + x^11 + 1
+#: (each checked maximal by the tests: period 2^m - 1 and two-valued autocorrelation).
+THESIS_TAPS: dict[int, tuple[int, ...]] = {
+    3: (2, 3),
+    4: (3, 4),
+    5: (3, 5),
+    6: (5, 6),
+    7: (4, 7),
+    8: (4, 5, 6, 8),
+    9: (5, 9),
+    10: (7, 10),
+    11: (9, 11),
+    12: (6, 8, 11, 12),
+    13: (9, 10, 12, 13),
+    14: (4, 8, 13, 14),
+    15: (14, 15),
+    16: (4, 13, 15, 16),
+    17: (14, 17),
+    18: (11, 18),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def _mls_bits(order: int) -> NDArray[np.int8]:
+    taps = THESIS_TAPS[order]
+    length = 2**order - 1
+    # stream[t + order - 1] is the bit fed in at step t (t = 1..length); the register starts
+    # all ones, i.e. stream[0 : order] = 1. mls_new reads out the last stage after each shift.
+    stream = [1] * order + [0] * length
+    for t in range(order, order + length):
+        bit = 0
+        for tap in taps:
+            bit ^= stream[t - tap]
+        stream[t] = bit
+    bits = np.array(stream[1 : 1 + length], dtype=np.int8)
+    bits.setflags(write=False)
+    return bits
+
+
+def mls(order: int) -> NDArray[np.float64]:
+    """The thesis's maximum length sequence of `order` (3..18): 2^order - 1 values of +-1.
+
+    Examples
+    --------
+    >>> mls(3).tolist()
+    [1.0, 1.0, -1.0, -1.0, 1.0, -1.0, 1.0]
+    """
+    if int(order) != order or not MIN_ORDER <= order <= MAX_ORDER:
+        raise AcousticSlamError(f"the MLS order must be a whole number from {MIN_ORDER} to {MAX_ORDER}, got {order}")
+    return 2.0 * _mls_bits(int(order)).astype(np.float64) - 1.0
+
+
+def _check_period(recording: ArrayLike, sequence: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    y = np.atleast_2d(np.asarray(recording, dtype=np.float64))
+    s = np.asarray(sequence, dtype=np.float64)
+    if s.ndim != 1 or s.size < 3:
+        raise AcousticSlamError("the MLS must be one period: a 1-D sequence of at least 3 values")
+    if y.shape[-1] != s.size:
+        raise AcousticSlamError(
+            f"each recording must hold exactly one steady-state period ({s.size} samples), got {y.shape[-1]}"
+        )
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(s))):
+        raise AcousticSlamError("the recording contains NaN or inf")
+    return y, s
+
+
+def _remove_floor(correlation: NDArray[np.float64]) -> NDArray[np.float64]:
+    """h from z = (N+1) h - sum(h): the MLS autocorrelation is N at lag 0, -1 elsewhere, and
+    sum(z) = sum(h), so h = (z + sum(z)) / (N + 1) exactly."""
+    n = correlation.shape[-1]
+    return (correlation + correlation.sum(axis=-1, keepdims=True)) / (n + 1)
+
+
+def deconvolve(recording: ArrayLike, sequence: ArrayLike) -> NDArray[np.float64]:
+    """RIRs from one steady-state period by circular cross-correlation with the MLS (FFT).
+
+    Parameters
+    ----------
+    recording : (N,) or (M, N) array
+        One period of the recording per channel.
+    sequence : (N,) array
+        One period of the +-1 MLS that was played.
+
+    Returns
+    -------
+    (M, N) array
+        The periodic impulse response (thesis eq. 2.6): h[k] summed over k + iN.
+    """
+    y, s = _check_period(recording, sequence)
+    n = s.size
+    correlation = np.fft.irfft(np.fft.rfft(y, axis=-1) * np.conj(np.fft.rfft(s))[None, :], n=n, axis=-1)
+    return _remove_floor(correlation)
+
+
+@functools.lru_cache(maxsize=8)
+def _hadamard_permutations(sequence_bytes: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Cohn & Lempel's two permutations for the MLS given as 0/1 bits.
+
+    With w_j the integer whose bit k is a[j + k] (the n-bit window at j, every nonzero value
+    once), a[i + j] = <u_i, w_j> over GF(2), where bit k of u_i is a[j_k + i] and j_k is the
+    position whose window is 2^k. So (-1)^a[i + j] = H[u_i, w_j] with H the Sylvester Hadamard
+    matrix, and a correlation with the MLS is a fast Walsh-Hadamard transform between them.
+    """
+    bits = np.frombuffer(sequence_bytes, dtype=np.int8).astype(np.int64)
+    length = bits.size
+    order = length.bit_length()
+    window = np.zeros(length, dtype=np.int64)
+    for k in range(order):
+        window |= np.roll(bits, -k) << k
+    position_of = np.empty(length + 1, dtype=np.int64)
+    position_of[window] = np.arange(length)
+    u = np.zeros(length, dtype=np.int64)
+    for k in range(order):
+        u |= np.roll(bits, -int(position_of[1 << k])) << k
+    return window, u
+
+
+def _fwht(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unnormalised fast Walsh-Hadamard transform along the last axis (length a power of 2)."""
+    out = values.copy()
+    size = out.shape[-1]
+    half = 1
+    while half < size:
+        view = out.reshape(*out.shape[:-1], size // (2 * half), 2, half)
+        a = view[..., 0, :].copy()
+        view[..., 0, :] += view[..., 1, :]
+        view[..., 1, :] = a - view[..., 1, :]
+        half *= 2
+    return out
+
+
+def deconvolve_hadamard(recording: ArrayLike, sequence: ArrayLike) -> NDArray[np.float64]:
+    """The same RIRs as `deconvolve`, by the Cohn-Lempel fast M-sequence transform.
+
+    Parameters and result as for `deconvolve`; `sequence` must be a +-1 MLS.
+    """
+    y, s = _check_period(recording, sequence)
+    n = s.size
+    if (n + 1) & n or not np.all(np.abs(s) == 1):
+        raise AcousticSlamError("the fast Hadamard transform needs a +-1 MLS of length 2^m - 1")
+    # The register's bits a (1 -> +1), an m-sequence; its complement is not one. s = -(-1)^a.
+    bits = (s > 0).astype(np.int8)
+    window, u = _hadamard_permutations(bits.tobytes())
+    scattered = np.zeros((y.shape[0], n + 1))
+    scattered[:, window] = y
+    transformed = _fwht(scattered)
+    lags = (-np.arange(n)) % n
+    correlation = -transformed[:, u[lags]]
+    return _remove_floor(correlation)

@@ -1,0 +1,188 @@
+"""`observe_walls`: four RIRs in, wall observations in the robot frame out.
+
+Default mode: direct sound located where the array geometry puts it (and optionally the speed
+of sound measured from it), echo peaks by the band-limited pulse fit, groups that one point
+source explains, exact 3-D virtual sources with covariance, exact bisector walls, floor and
+ceiling included, over every path length the SNR allows (up to `max_path_m`).
+
+Thesis mode: peaks at the maximum sample, the lockstep grouping over 6 m of path, the closed
+form of eqs. 3.6-3.8, and the co-located wall d_r = d_v / 2 (appendix A.3).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from frontend.array import DEFAULT_ARRAY, ArrayGeometry
+from frontend.errors import AcousticSlamError
+from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
+from frontend.localization import locate_thesis
+from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
+from frontend.pulse import timing_information
+from frontend.direct_sound import estimate_speed_of_sound, measure_direct_sound
+from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
+
+#: Echo paths shorter than this (m) are not searched: they would put a wall within 0.3 m of
+#: the array, inside the robot's body, and the direct sound's own sidelobes live there.
+MIN_ECHO_PATH_M = 0.6
+DEFAULT_MAX_PATH_M = 20.0
+#: Model error floor on every peak's timing (samples), added to the noise-limited spread.
+TIMING_FLOOR_SAMPLES = 0.02
+#: A wall whose point lies this far (m) behind a nearer observed wall is a higher-order phantom.
+BEHIND_TOLERANCE_M = 0.05
+
+
+class FrontendMethod(enum.Enum):
+    THESIS = "thesis"
+    DEFAULT = "default"
+
+
+@dataclass(frozen=True, eq=False)
+class WallObservation:
+    """One wall seen from one pose, robot frame.
+
+    Attributes
+    ----------
+    normal : (3,) array
+        Unit normal pointing from the wall towards the robot.
+    offset_m : float
+        d in n . p + d = 0: the distance from the robot frame's origin to the wall.
+    covariance : (3, 3) array
+        Covariance (m^2) of the wall point -d n (the point of the wall nearest the origin).
+    virtual_source : (3,) array
+        The image source the echo came from (m).
+    delays : (4,) array
+        The echo's arrival at each microphone (samples).
+    first_order_confidence : float
+        1.0 when nothing in this scan contradicts a first-order wall; near 0 when the wall
+        lies behind another, nearer wall of the same scan (a higher-order phantom).
+    """
+
+    normal: NDArray[np.float64]
+    offset_m: float
+    covariance: NDArray[np.float64]
+    virtual_source: NDArray[np.float64]
+    delays: NDArray[np.float64]
+    first_order_confidence: float = 1.0
+
+    @property
+    def wall_point(self) -> NDArray[np.float64]:
+        return -self.offset_m * self.normal
+
+
+def _checked_rirs(rirs: ArrayLike, array: ArrayGeometry) -> NDArray[np.float64]:
+    try:
+        h = np.asarray(rirs, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise AcousticSlamError("the RIRs must be a numeric (channels, samples) array") from exc
+    if h.ndim != 2 or h.shape[0] != array.n_microphones:
+        raise AcousticSlamError(
+            f"expected {array.n_microphones} RIRs as a (channels, samples) array, got shape {h.shape}"
+        )
+    if not np.all(np.isfinite(h)):
+        raise AcousticSlamError("the RIRs contain NaN or inf")
+    if h.shape[1] < 64:
+        raise AcousticSlamError(f"the RIRs are too short to hold an echo ({h.shape[1]} samples)")
+    if not np.any(h):
+        raise AcousticSlamError("the recording is silent: all RIR samples are zero")
+    return h
+
+
+def observe_walls(
+    rirs: ArrayLike,
+    fs: float,
+    *,
+    array: ArrayGeometry = DEFAULT_ARRAY,
+    c: float = 343.0,
+    method: str | FrontendMethod = "default",
+    estimate_c: bool = False,
+    max_path_m: float = DEFAULT_MAX_PATH_M,
+) -> list[WallObservation]:
+    """Wall observations in the robot frame from one RIR per microphone.
+
+    Parameters
+    ----------
+    rirs : (4, N) array
+        One RIR per microphone of `array`, sample k at time k / fs after the excitation.
+    fs : float
+        Sample rate (Hz).
+    array : ArrayGeometry
+    c : float
+        Speed of sound (m/s); with `estimate_c`, only the starting guess.
+    method : "default" or "thesis"
+    estimate_c : bool
+        Measure c from the direct-sound delays (the loudspeaker-microphone distances are known).
+    max_path_m : float
+        Longest echo path searched in default mode (m).
+
+    Returns
+    -------
+    list of WallObservation, nearest first.
+    """
+    mode = FrontendMethod(method)
+    if not (np.isfinite(fs) and fs > 0):
+        raise AcousticSlamError(f"the sample rate must be positive, got fs = {fs}")
+    if not (np.isfinite(c) and c > 0):
+        raise AcousticSlamError(f"the speed of sound must be positive, got c = {c}")
+    h = _checked_rirs(rirs, array)
+    if mode is FrontendMethod.THESIS:
+        return _observe_thesis(h, fs, c, array)
+    return _observe_default(h, fs, c, array, estimate_c, max_path_m)
+
+
+def _observe_thesis(h, fs, c, array):
+    """Appendix A.3: integer peaks, lockstep groups, the first group is the direct sound."""
+    peak_lists = [find_peaks(channel, PeakMethod.BASELINE, end=THESIS_LIMIT_SAMPLES + 64).delays_samples.astype(np.int64) for channel in h]
+    groups = group_lockstep(peak_lists)[1:]
+    observations = []
+    edge = float(np.linalg.norm(array.microphones[0] - array.microphones[1]))
+    for group in groups:
+        virtual = locate_thesis(group * c / fs, edge)[None, :]
+        normal, offset = wall_thesis(virtual)
+        observations.append(
+            WallObservation(normal[0], float(offset[0]), np.eye(3) * (0.5 * c / fs) ** 2, virtual[0], group.astype(np.float64))
+        )
+    return observations
+
+
+def _observe_default(h, fs, c, array, estimate_c, max_path_m):
+    direct = measure_direct_sound(h, array, fs, c)
+    if estimate_c:
+        c = estimate_speed_of_sound(direct.delays_samples, array, fs)
+    samples_per_metre = fs / c
+    start = direct.delays_samples.max() + MIN_ECHO_PATH_M * samples_per_metre
+    end = int(np.ceil(max_path_m * samples_per_metre)) + 3
+    information = timing_information(direct.bandwidth)
+    delays, sigmas = [], []
+    for peaks in find_peaks_per_channel(h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth):
+        # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
+        # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
+        noise = np.maximum(peaks.noise_sigma, np.sqrt(peaks.fit_residuals / 3.0))
+        spread = noise / np.maximum(np.abs(peaks.amplitudes), 1e-300) / np.sqrt(information)
+        delays.append(peaks.delays_samples)
+        sigmas.append(np.hypot(spread, TIMING_FLOOR_SAMPLES))
+    groups = group_consistent(delays, sigmas, array.microphones, samples_per_metre)
+    if len(groups) == 0:
+        return []
+    virtual = groups.located.positions
+    normals, offsets = wall_bisector(virtual, array.source)
+    jacobian = wall_point_jacobian(virtual, array.source)
+    covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
+    confidence = _first_order_confidence(normals, offsets)
+    order = np.argsort(offsets)
+    return [
+        WallObservation(normals[g], float(offsets[g]), covariances[g], virtual[g], groups.delays_samples[g], float(confidence[g]))
+        for g in order
+    ]
+
+
+def _first_order_confidence(normals: NDArray[np.float64], offsets: NDArray[np.float64]) -> NDArray[np.float64]:
+    """0.05 for a wall whose point lies behind a nearer observed wall, else 1."""
+    points = wall_points(normals, offsets)
+    signed = points @ normals.T + offsets[None, :]  # [j, i]: wall j's point against plane i
+    behind = (signed < -BEHIND_TOLERANCE_M) & (offsets[None, :] < offsets[:, None])
+    return np.where(np.any(behind, axis=1), 0.05, 1.0)

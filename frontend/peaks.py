@@ -1,0 +1,227 @@
+"""Echo peaks in one RIR with sub-sample timing (thesis section 3.4, appendix B.3-B.4).
+
+Three estimators behind `find_peaks`:
+
+- BASELINE: the maximum sample (the thesis's baseline, quantisation RMS 1/sqrt(12) sample).
+- QUADRATIC: the thesis's least-squares parabola over the >= 3 consecutive samples around
+  the maximum that stay above the threshold and fall away from it.
+- DEFAULT: a least-squares fit of the band-limited pulse sinc(B (k - tau)) (thesis eq. 2.3),
+  which has no interpolation bias; B is measured on the strongest (direct-sound) peak.
+
+Detection is the same for all three: local maxima above a threshold set from the measured
+noise floor (a robust spread of the samples past the search range), never from a fixed
+level, and not within the sidelobes of a much stronger peak.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from frontend.errors import AcousticSlamError
+from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_pulses
+
+#: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
+#: the chance that one of 30 000 noise samples passes 6 sigma is about 3e-5.
+NOISE_SIGMAS = 6.0
+#: Below this fraction of the strongest sample nothing counts as a peak (noiseless RIRs).
+RELATIVE_FLOOR = 1e-4
+#: A local maximum within SIDELOBE_SAMPLES of a peak SIDELOBE_RATIO times stronger is taken
+#: for that peak's sidelobe (the first positive sidelobe of a full-band sinc is 0.128).
+SIDELOBE_SAMPLES = 8
+SIDELOBE_RATIO = 0.2
+
+
+class PeakMethod(enum.Enum):
+    BASELINE = "baseline"
+    QUADRATIC = "quadratic"
+    DEFAULT = "default"
+
+
+@dataclass(frozen=True, eq=False)
+class Peaks:
+    """Peaks found in one RIR, in order of arrival.
+
+    Attributes
+    ----------
+    delays_samples : (P,) array
+        Arrival times in samples (sample k is time k / fs).
+    amplitudes : (P,) array
+        Peak amplitudes (the fitted pulse amplitude for DEFAULT, else the sample value).
+    threshold : float
+        The detection threshold used.
+    noise_sigma : float
+        The noise floor it was derived from (robust standard deviation of the samples).
+    bandwidth : float or None
+        The pulse bandwidth B used by DEFAULT.
+    fit_residuals : (P,) array or None
+        DEFAULT's residual energy of each pulse fit over its 5 samples (a model-error gauge).
+    """
+
+    delays_samples: NDArray[np.float64]
+    amplitudes: NDArray[np.float64]
+    threshold: float
+    noise_sigma: float
+    bandwidth: float | None = None
+    fit_residuals: NDArray[np.float64] | None = None
+
+    def __len__(self) -> int:
+        return int(self.delays_samples.size)
+
+
+#: The noise floor is measured on at most this many samples (evenly strided) past the search.
+NOISE_SAMPLES = 4096
+
+
+def noise_sigma(samples: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Robust standard deviation (1.4826 x median absolute deviation) along the last axis,
+    measured on at most NOISE_SAMPLES evenly strided samples."""
+    if samples.shape[-1] == 0:
+        return np.zeros(samples.shape[:-1])
+    strided = samples[..., :: max(1, samples.shape[-1] // NOISE_SAMPLES)]
+    centre = np.median(strided, axis=-1, keepdims=True)
+    return 1.4826 * np.median(np.abs(strided - centre), axis=-1)
+
+
+def noise_floors(rirs: NDArray[np.float64], search_end: int) -> list[float]:
+    """Noise sigma of each row past `search_end`, or of the whole row when fewer than 1024
+    samples lie past it (a conservative over-estimate where echoes remain)."""
+    tail = rirs[:, search_end:] if rirs.shape[1] - search_end >= 1024 else rirs
+    return [float(v) for v in noise_sigma(tail)]
+
+
+def detection_threshold(noise: float, rir: NDArray[np.float64]) -> float:
+    """NOISE_SIGMAS noise sigmas, and at least RELATIVE_FLOOR of the strongest sample."""
+    return max(NOISE_SIGMAS * noise, RELATIVE_FLOOR * float(np.max(np.abs(rir))))
+
+
+def local_maxima(rir: NDArray[np.float64], threshold: float, start: int, end: int) -> NDArray[np.int64]:
+    """Indices k in [start, end) with rir[k] > threshold, rir[k] > rir[k-1], rir[k] >= rir[k+1],
+    kept at least HALF_WIDTH + 1 samples from both ends, sidelobes of stronger peaks removed."""
+    lo = max(start, HALF_WIDTH + 1)
+    hi = min(end, rir.size - HALF_WIDTH - 1)
+    if hi <= lo:
+        return np.zeros(0, dtype=np.int64)
+    centre = rir[lo:hi]
+    is_peak = (centre > threshold) & (centre > rir[lo - 1 : hi - 1]) & (centre >= rir[lo + 1 : hi + 1])
+    index = np.flatnonzero(is_peak) + lo
+    if index.size < 2:
+        return index
+    values = rir[index]
+    near = np.abs(index[:, None] - index[None, :]) <= SIDELOBE_SAMPLES
+    dominated = np.any(near & (values[None, :] * SIDELOBE_RATIO > values[:, None]), axis=1)
+    return index[~dominated]
+
+
+def quadratic_vertex(samples: NDArray[np.float64]) -> float:
+    """Vertex of the least-squares parabola through samples at x = 0, 1, ... (thesis B.4)."""
+    x = np.arange(samples.size, dtype=np.float64)
+    design = np.stack([x**2, x, np.ones_like(x)], axis=1)
+    c0, c1, _ = np.linalg.lstsq(design, samples, rcond=None)[0]
+    return float(-c1 / (2.0 * c0))
+
+
+def quadratic_window(rir: NDArray[np.float64], peak: int, floor: float) -> tuple[int, int]:
+    """The run [left, right] around `peak` that stays >= `floor` and falls away from the peak
+    on both sides (thesis B.3's left and right searches)."""
+    left = peak
+    while left - 1 >= 0 and rir[left - 1] >= floor and rir[left] > rir[left - 1]:
+        left -= 1
+    right = peak
+    while right + 1 < rir.size and rir[right + 1] >= floor and rir[right] > rir[right + 1]:
+        right += 1
+    return left, right
+
+
+def _quadratic_delays(rir: NDArray[np.float64], index: NDArray[np.int64], floor: float) -> NDArray[np.float64]:
+    delays = np.empty(index.size)
+    for i, peak in enumerate(index):
+        left, right = quadratic_window(rir, int(peak), floor)
+        if right - left + 1 < 3:  # too few samples above the floor: the 3 around the maximum
+            left, right = int(peak) - 1, int(peak) + 1
+        delays[i] = left + quadratic_vertex(rir[left : right + 1])
+    return delays
+
+
+def _three_point_delays(rir: NDArray[np.float64], index: NDArray[np.int64]) -> NDArray[np.float64]:
+    alpha, beta, gamma = rir[index - 1], rir[index], rir[index + 1]
+    curvature = alpha - 2.0 * beta + gamma
+    offset = np.where(curvature < 0, 0.5 * (alpha - gamma) / np.where(curvature < 0, curvature, -1.0), 0.0)
+    return index + np.clip(offset, -0.5, 0.5)
+
+
+def find_peaks(
+    rir: ArrayLike,
+    method: PeakMethod = PeakMethod.DEFAULT,
+    *,
+    start: int = 0,
+    end: int | None = None,
+    threshold: float | None = None,
+    bandwidth: float | None = None,
+) -> Peaks:
+    """Peaks of one RIR between samples `start` and `end`, timed by `method`.
+
+    Parameters
+    ----------
+    rir : (N,) array
+    method : PeakMethod
+    start, end : int
+        The search range in samples (end exclusive; default the whole RIR).
+    threshold : float, optional
+        Detection threshold; by default set from the noise floor past `end`.
+    bandwidth : float, optional
+        Pulse bandwidth B for DEFAULT; by default fitted on the RIR's strongest peak.
+    """
+    h = np.asarray(rir, dtype=np.float64)
+    if h.ndim != 1:
+        raise AcousticSlamError(f"find_peaks takes one RIR (a 1-D array), got shape {h.shape}")
+    return find_peaks_per_channel(h[None, :], method, start=start, end=end, threshold=threshold, bandwidth=bandwidth)[0]
+
+
+def find_peaks_per_channel(
+    rirs: ArrayLike,
+    method: PeakMethod = PeakMethod.DEFAULT,
+    *,
+    start: int = 0,
+    end: int | None = None,
+    threshold: float | None = None,
+    bandwidth: float | None = None,
+) -> list[Peaks]:
+    """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together."""
+    h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
+    if not np.all(np.isfinite(h)):
+        raise AcousticSlamError("the RIR contains NaN or inf")
+    n_rows, width = h.shape
+    end = width if end is None else min(int(end), width)
+    noises = noise_floors(h, end)
+    levels = [detection_threshold(noise, row) if threshold is None else float(threshold) for noise, row in zip(noises, h)]
+    indices = [local_maxima(row, level, int(start), end) for row, level in zip(h, levels)]
+    if method is PeakMethod.BASELINE:
+        return [Peaks(i.astype(np.float64), row[i], lv, ns) for i, row, lv, ns in zip(indices, h, levels, noises)]
+    if method is PeakMethod.QUADRATIC:
+        return [
+            Peaks(_quadratic_delays(row, i, lv), row[i], lv, ns) for i, row, lv, ns in zip(indices, h, levels, noises)
+        ]
+    if bandwidth is None:
+        strongest = np.argmax(h, axis=1)
+        if np.any(strongest < HALF_WIDTH + 1) or np.any(strongest > width - HALF_WIDTH - 2):
+            raise AcousticSlamError("the RIR's strongest peak is at its edge: cannot measure the pulse")
+        bandwidth = estimate_bandwidth(h, strongest)
+    flat = h.reshape(-1)
+    initial = np.concatenate([row * width + _three_point_delays(r, i) for row, (r, i) in enumerate(zip(h, indices))])
+    tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
+    bounds = np.cumsum([0] + [i.size for i in indices])
+    return [
+        Peaks(
+            tau[a:b] - row * width,
+            amplitude[a:b],
+            levels[row],
+            noises[row],
+            bandwidth,
+            cost[a:b],
+        )
+        for row, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))
+    ]
