@@ -9,8 +9,10 @@ a window.
 combination of peaks in the other channels that the array's geometry allows (no two arrivals
 further apart than the microphones are), locates the virtual source of each, and keeps the
 combinations whose range residual is consistent with the timing noise. Peaks are then handed
-out best residual first, each at most once, so two echoes in one window are resolved into
-two groups when the data allow it and otherwise dropped, never merged into one wrong wall.
+out best residual first, each once, so two echoes in one window are resolved into two groups
+when the data allow it and otherwise dropped, never merged into one wrong wall. Last, a peak
+about twice as strong as the rest of a consistent group may serve a second group: two echoes
+of equal path in that channel (the floor and ceiling seen from half-height, for instance).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ THESIS_LIMIT_SAMPLES = 771
 MAX_CANDIDATES = 3
 #: Chi-square gate of a group's range residual (1 degree of freedom for 4 microphones).
 CHI2_GATE = 16.0
+#: A peak at least this many times its group's other peaks may hold two merged echoes.
+MERGED_AMPLITUDE_RATIO = 1.6
 
 
 def group_lockstep(
@@ -96,6 +100,7 @@ class Groups:
 
 def group_consistent(
     delays_samples: Sequence[NDArray[np.float64]],
+    amplitudes: Sequence[NDArray[np.float64]],
     sigma_samples: Sequence[NDArray[np.float64]],
     microphones: NDArray[np.float64],
     samples_per_metre: float,
@@ -107,6 +112,8 @@ def group_consistent(
     ----------
     delays_samples : M arrays
         Peak arrival times of each channel (samples).
+    amplitudes : M arrays
+        Peak amplitudes.
     sigma_samples : M arrays
         Timing standard deviation of each of those peaks (samples).
     microphones : (M, 3) array
@@ -138,17 +145,30 @@ def group_consistent(
         return _empty_groups(n_channels)
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
-    order = np.argsort(located.chi2)
-    used = [set() for _ in range(n_channels)]
+    amps = np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
+    passed = np.flatnonzero(located.chi2 <= chi2_gate)
+    passed = passed[np.argsort(located.chi2[passed])]
+    uses = [dict() for _ in range(n_channels)]  # peak -> how many groups hold it
     chosen = []
-    for c in order:
-        if located.chi2[c] > chi2_gate:
-            break
-        if any(int(index[c, ch]) in used[ch] for ch in range(n_channels)):
-            continue
-        chosen.append(c)
-        for ch in range(n_channels):
-            used[ch].add(int(index[c, ch]))
+    for sharing in (False, True):
+        for c in passed:
+            if c in chosen:
+                continue
+            held = [uses[ch].get(int(index[c, ch]), 0) for ch in range(n_channels)]
+            if sharing:
+                # Two echoes that arrive together in a channel leave one peak of about twice
+                # their amplitude there: such a peak may serve two groups, no more.
+                shared = np.array(held) == 1
+                if max(held) > 1 or not np.any(shared) or np.all(shared):
+                    continue
+                own = np.median(np.abs(amps[c, ~shared]))
+                if np.any(np.abs(amps[c, shared]) < MERGED_AMPLITUDE_RATIO * own):
+                    continue
+            elif max(held) > 0:
+                continue
+            chosen.append(c)
+            for ch in range(n_channels):
+                uses[ch][int(index[c, ch])] = held[ch] + 1
     chosen = np.array(sorted(chosen, key=lambda c: times[c].mean()), dtype=np.int64)
     return Groups(
         delays_samples=times[chosen],

@@ -157,15 +157,16 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
     start = direct.delays_samples.max() + MIN_ECHO_PATH_M * samples_per_metre
     end = int(np.ceil(max_path_m * samples_per_metre)) + 3
     information = timing_information(direct.bandwidth)
-    delays, sigmas = [], []
+    delays, amplitudes, sigmas = [], [], []
     for peaks in find_peaks_per_channel(h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth):
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
         # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
         noise = np.maximum(peaks.noise_sigma, np.sqrt(peaks.fit_residuals / 3.0))
         spread = noise / np.maximum(np.abs(peaks.amplitudes), 1e-300) / np.sqrt(information)
         delays.append(peaks.delays_samples)
+        amplitudes.append(peaks.amplitudes)
         sigmas.append(np.hypot(spread, TIMING_FLOOR_SAMPLES))
-    groups = group_consistent(delays, sigmas, array.microphones, samples_per_metre)
+    groups = group_consistent(delays, amplitudes, sigmas, array.microphones, samples_per_metre)
     if len(groups) == 0:
         return []
     virtual = groups.located.positions
