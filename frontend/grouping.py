@@ -145,31 +145,31 @@ def group_consistent(
         return _empty_groups(n_channels)
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
-    amps = np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
+    amps = np.abs(np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1))
     passed = np.flatnonzero(located.chi2 <= chi2_gate)
-    passed = passed[np.argsort(located.chi2[passed])]
-    uses = [dict() for _ in range(n_channels)]  # peak -> how many groups hold it
-    chosen = []
+    passed = passed[np.argsort(located.chi2[passed])].tolist()
+    peaks_of = index.tolist()
+    uses: list[dict[int, int]] = [{} for _ in range(n_channels)]  # peak -> groups holding it
+    chosen: list[int] = []
     for sharing in (False, True):
         for c in passed:
-            if c in chosen:
-                continue
-            held = [uses[ch].get(int(index[c, ch]), 0) for ch in range(n_channels)]
-            if sharing:
+            held = [uses[ch].get(peak, 0) for ch, peak in enumerate(peaks_of[c])]
+            if not sharing:
+                if any(held):
+                    continue
+            else:
                 # Two echoes that arrive together in a channel leave one peak of about twice
                 # their amplitude there: such a peak may serve two groups, no more.
+                if max(held) != 1 or min(held) != 0:
+                    continue
                 shared = np.array(held) == 1
-                if max(held) > 1 or not np.any(shared) or np.all(shared):
+                if np.any(amps[c, shared] < MERGED_AMPLITUDE_RATIO * np.median(amps[c, ~shared])):
                     continue
-                own = np.median(np.abs(amps[c, ~shared]))
-                if np.any(np.abs(amps[c, shared]) < MERGED_AMPLITUDE_RATIO * own):
-                    continue
-            elif max(held) > 0:
-                continue
             chosen.append(c)
-            for ch in range(n_channels):
-                uses[ch][int(index[c, ch])] = held[ch] + 1
-    chosen = np.array(sorted(chosen, key=lambda c: times[c].mean()), dtype=np.int64)
+            for ch, peak in enumerate(peaks_of[c]):
+                uses[ch][peak] = held[ch] + 1
+    chosen = np.array(chosen, dtype=np.int64)
+    chosen = chosen[np.argsort(times[chosen].mean(axis=1))] if chosen.size else chosen
     return Groups(
         delays_samples=times[chosen],
         peak_index=index[chosen],

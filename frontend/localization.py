@@ -78,7 +78,7 @@ def locate(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike
     for _ in range(GAUSS_NEWTON_ITERATIONS):
         position, jacobian, residual = _gauss_newton_step(position, mics, r, weights)
     _, jacobian, residual = _gauss_newton_step(position, mics, r, weights, step=False)
-    information = np.einsum("gmi,gm,gmj->gij", jacobian, weights, jacobian)
+    information = np.matmul(np.swapaxes(jacobian * weights[..., None], 1, 2), jacobian)
     covariances = np.linalg.inv(information)
     chi2 = np.sum(weights * residual**2, axis=1)
     return Located(positions=position, covariances=covariances, chi2=chi2)
@@ -91,6 +91,7 @@ def _gauss_newton_step(position, mics, ranges, weights, step=True):
     residual = ranges - predicted
     if not step:
         return position, jacobian, residual
-    normal = np.einsum("gmi,gm,gmj->gij", jacobian, weights, jacobian)
-    gradient = np.einsum("gmi,gm,gm->gi", jacobian, weights, residual)
+    weighted = np.swapaxes(jacobian * weights[..., None], 1, 2)  # (G, 3, M)
+    normal = np.matmul(weighted, jacobian)
+    gradient = np.matmul(weighted, residual[..., None])[..., 0]
     return position + np.linalg.solve(normal, gradient[..., None])[..., 0], jacobian, residual

@@ -22,17 +22,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
-from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_pulses
+from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_pulses, refit_with, render_pulses
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
 #: the chance that one of 30 000 noise samples passes 6 sigma is about 3e-5.
 NOISE_SIGMAS = 6.0
 #: Below this fraction of the strongest sample nothing counts as a peak (noiseless RIRs).
 RELATIVE_FLOOR = 1e-4
-#: A local maximum within SIDELOBE_SAMPLES of a peak SIDELOBE_RATIO times stronger is taken
-#: for that peak's sidelobe (the first positive sidelobe of a full-band sinc is 0.128).
+#: A local maximum within SIDELOBE_SAMPLES of a peak that is more than 1 / ratio times
+#: stronger is taken for its sidelobe, the ratio being twice the pulse's measured sidelobe
+#: level (0.128 for a full-band sinc); a pulse without sidelobes (Peterson's) drops nothing.
 SIDELOBE_SAMPLES = 8
-SIDELOBE_RATIO = 0.2
+#: Pulses whose tails stay below this fraction of their peak count as free of sidelobes;
+#: for them the fit's residual is searched again for arrivals hidden beside stronger ones.
+NO_SIDELOBES = 1e-3
+RESIDUAL_ROUNDS = 2
 
 
 class PeakMethod(enum.Enum):
@@ -73,17 +77,17 @@ class Peaks:
 
 
 #: The noise floor is measured on at most this many samples (evenly strided) past the search.
-NOISE_SAMPLES = 4096
+NOISE_SAMPLES = 1024
 
 
 def noise_sigma(samples: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Robust standard deviation (1.4826 x median absolute deviation) along the last axis,
-    measured on at most NOISE_SAMPLES evenly strided samples."""
+    """Robust standard deviation (1.4826 x median absolute value) along the last axis,
+    measured on about NOISE_SAMPLES evenly strided samples."""
     if samples.shape[-1] == 0:
         return np.zeros(samples.shape[:-1])
     strided = samples[..., :: max(1, samples.shape[-1] // NOISE_SAMPLES)]
-    centre = np.median(strided, axis=-1, keepdims=True)
-    return 1.4826 * np.median(np.abs(strided - centre), axis=-1)
+    # the deconvolved noise has zero mean, so the MAD is taken about zero
+    return 1.4826 * np.median(np.abs(strided), axis=-1)
 
 
 def noise_floors(rirs: NDArray[np.float64], search_end: int) -> list[float]:
@@ -98,7 +102,9 @@ def detection_threshold(noise: float, rir: NDArray[np.float64]) -> float:
     return max(NOISE_SIGMAS * noise, RELATIVE_FLOOR * float(np.max(np.abs(rir))))
 
 
-def local_maxima(rir: NDArray[np.float64], threshold: float, start: int, end: int) -> NDArray[np.int64]:
+def local_maxima(
+    rir: NDArray[np.float64], threshold: float, start: int, end: int, sidelobe_level: float = 0.0
+) -> NDArray[np.int64]:
     """Indices k in [start, end) with rir[k] > threshold, rir[k] > rir[k-1], rir[k] >= rir[k+1],
     kept at least HALF_WIDTH + 1 samples from both ends, sidelobes of stronger peaks removed."""
     lo = max(start, HALF_WIDTH + 1)
@@ -108,12 +114,19 @@ def local_maxima(rir: NDArray[np.float64], threshold: float, start: int, end: in
     centre = rir[lo:hi]
     is_peak = (centre > threshold) & (centre > rir[lo - 1 : hi - 1]) & (centre >= rir[lo + 1 : hi + 1])
     index = np.flatnonzero(is_peak) + lo
-    if index.size < 2:
+    if index.size < 2 or sidelobe_level < NO_SIDELOBES:
         return index
     values = rir[index]
     near = np.abs(index[:, None] - index[None, :]) <= SIDELOBE_SAMPLES
-    dominated = np.any(near & (values[None, :] * SIDELOBE_RATIO > values[:, None]), axis=1)
+    dominated = np.any(near & (values[None, :] * 2.0 * sidelobe_level > values[:, None]), axis=1)
     return index[~dominated]
+
+
+def sidelobe_level(rir: NDArray[np.float64], peak: int) -> float:
+    """Largest |sample| 3 to SIDELOBE_SAMPLES samples either side of the isolated `peak`, as a
+    fraction of the peak: 0 for Peterson's truncated pulse, about 0.1 for a full-band sinc."""
+    ring = np.concatenate([rir[max(peak - SIDELOBE_SAMPLES, 0) : max(peak - HALF_WIDTH, 0)], rir[peak + HALF_WIDTH + 1 : peak + SIDELOBE_SAMPLES + 1]])
+    return float(np.max(np.abs(ring)) / abs(rir[peak])) if ring.size else 0.0
 
 
 def quadratic_vertex(samples: NDArray[np.float64]) -> float:
@@ -189,16 +202,24 @@ def find_peaks_per_channel(
     end: int | None = None,
     threshold: float | None = None,
     bandwidth: float | None = None,
+    sidelobes: float | None = None,
 ) -> list[Peaks]:
-    """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together."""
+    """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
+
+    `sidelobes` is the pulse's sidelobe level (see `sidelobe_level`); by default it is
+    measured, like the bandwidth, on each row's strongest peak.
+    """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):
         raise AcousticSlamError("the RIR contains NaN or inf")
     n_rows, width = h.shape
     end = width if end is None else min(int(end), width)
+    strongest = np.argmax(h, axis=1)
+    if sidelobes is None:
+        sidelobes = max(sidelobe_level(row, int(k)) for row, k in zip(h, strongest))
     noises = noise_floors(h, end)
     levels = [detection_threshold(noise, row) if threshold is None else float(threshold) for noise, row in zip(noises, h)]
-    indices = [local_maxima(row, level, int(start), end) for row, level in zip(h, levels)]
+    indices = [local_maxima(row, level, int(start), end, sidelobes) for row, level in zip(h, levels)]
     if method is PeakMethod.BASELINE:
         return [Peaks(i.astype(np.float64), row[i], lv, ns) for i, row, lv, ns in zip(indices, h, levels, noises)]
     if method is PeakMethod.QUADRATIC:
@@ -206,22 +227,45 @@ def find_peaks_per_channel(
             Peaks(_quadratic_delays(row, i, lv), row[i], lv, ns) for i, row, lv, ns in zip(indices, h, levels, noises)
         ]
     if bandwidth is None:
-        strongest = np.argmax(h, axis=1)
         if np.any(strongest < HALF_WIDTH + 1) or np.any(strongest > width - HALF_WIDTH - 2):
             raise AcousticSlamError("the RIR's strongest peak is at its edge: cannot measure the pulse")
         bandwidth = estimate_bandwidth(h, strongest)
+    offsets = np.arange(n_rows) * width
     flat = h.reshape(-1)
-    initial = np.concatenate([row * width + _three_point_delays(r, i) for row, (r, i) in enumerate(zip(h, indices))])
+    initial = np.concatenate([offset + _three_point_delays(r, i) for offset, r, i in zip(offsets, h, indices)])
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
-    bounds = np.cumsum([0] + [i.size for i in indices])
+    if sidelobes < NO_SIDELOBES:
+        for _ in range(RESIDUAL_ROUNDS):
+            hidden = _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
+            if hidden.size == 0:
+                break
+            tau, amplitude, cost = refit_with(flat, tau, amplitude, cost, hidden, bandwidth)
+    row_of = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     return [
-        Peaks(
-            tau[a:b] - row * width,
-            amplitude[a:b],
-            levels[row],
-            noises[row],
-            bandwidth,
-            cost[a:b],
-        )
-        for row, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))
+        Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])
+        for r in range(n_rows)
     ]
+
+
+def _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, start, end):
+    """Starting points for arrivals the first fit missed: local maxima of the residual (the
+    RIR less every fitted pulse) in the search range, above the threshold, at least a sample
+    from every fitted pulse."""
+    lo, hi = max(start - HALF_WIDTH - 1, 0), min(end + HALF_WIDTH + 1, width)
+    span = hi - lo
+    windows = (offsets[:, None] + np.arange(lo, hi)[None, :]).reshape(-1)
+    local = tau - (offsets[np.searchsorted(offsets, np.rint(tau), side="right") - 1] + lo)
+    row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
+    model = render_pulses(offsets.size * span + HALF_WIDTH + 1, local + row * span, amplitude, bandwidth)
+    residual = (flat[windows] - model[: windows.size]).reshape(offsets.size, span)
+    found = []
+    for r, (offset, level) in enumerate(zip(offsets, levels)):
+        index = local_maxima(residual[r], level, start - lo, end - lo)
+        if index.size == 0:
+            continue
+        known = local[row == r]
+        if known.size:
+            index = index[np.min(np.abs(index[:, None] - known[None, :]), axis=1) > 1.0]
+        if index.size:
+            found.append(offset + lo + _three_point_delays(residual[r], index))
+    return np.concatenate(found) if found else np.zeros(0)

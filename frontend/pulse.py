@@ -15,9 +15,9 @@ HALF_WIDTH = 2
 OFFSETS = np.arange(-HALF_WIDTH, HALF_WIDTH + 1)
 PETERSON_BANDWIDTH = 0.6
 BANDWIDTH_GRID = np.linspace(0.3, 1.0, 15)
-BANDWIDTH_ITERATIONS = 8
-GAUSS_NEWTON_ITERATIONS = 4
-CLUSTER_ITERATIONS = 6
+BANDWIDTH_ITERATIONS = 6
+GAUSS_NEWTON_ITERATIONS = 3
+CLUSTER_ITERATIONS = 5
 MAX_STEP_SAMPLES = 0.3
 #: Starts this far from an integer may belong to the neighbouring support.
 AMBIGUOUS_FRACTION = 0.3
@@ -25,12 +25,10 @@ AMBIGUOUS_FRACTION = 0.3
 
 def sinc_and_slope(x: NDArray[np.float64], bandwidth: float | NDArray[np.float64]):
     """sinc(B x) and its derivative with respect to x."""
-    pu = np.pi * (bandwidth * x)
-    tiny = np.abs(pu) < 1e-8
-    safe = np.where(tiny, 1.0, pu)
-    value = np.where(tiny, 1.0, np.sin(safe) / safe)
-    slope = np.where(tiny, 0.0, (np.cos(safe) - value) / safe)  # d sinc(u)/du / pi
-    return value, (np.pi * bandwidth) * slope
+    pu = np.pi * bandwidth * x
+    pu = np.where(pu == 0.0, 1e-12, pu)  # sinc(0) = 1, slope 0, to 1e-24
+    value = np.sin(pu) / pu
+    return value, (np.pi * bandwidth) * ((np.cos(pu) - value) / pu)
 
 
 def _fit_on_centres(rir, tau, centres, bandwidth):
@@ -40,21 +38,22 @@ def _fit_on_centres(rir, tau, centres, bandwidth):
     samples = rir[k]
     k = k.astype(np.float64)
     bandwidth = np.asarray(bandwidth, dtype=np.float64).reshape(-1, 1) if np.ndim(bandwidth) else bandwidth
-    tau = np.clip(tau, centres - 0.5, centres + 0.5)
+    low, high = centres - 0.5, centres + 0.5
+    tau = np.clip(tau, low, high)
     for _ in range(GAUSS_NEWTON_ITERATIONS):
         g, slope = sinc_and_slope(k - tau[:, None], bandwidth)
-        gg = np.einsum("pk,pk->p", g, g)
-        amplitude = np.einsum("pk,pk->p", samples, g) / gg
+        gg = (g * g).sum(axis=1)
+        amplitude = (samples * g).sum(axis=1) / gg
         residual = samples - amplitude[:, None] * g
-        d_tau = -amplitude[:, None] * slope  # d(model)/d(tau)
-        d_tau -= (np.einsum("pk,pk->p", d_tau, g) / gg)[:, None] * g
-        denominator = np.einsum("pk,pk->p", d_tau, d_tau)
-        step = np.einsum("pk,pk->p", d_tau, residual) / np.where(denominator > 0, denominator, 1.0)
-        tau = np.clip(tau + np.clip(step, -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES), centres - 0.5, centres + 0.5)
+        # d(model)/d(tau) = -A g'; with A profiled out, project g out of it
+        d_tau = slope * amplitude[:, None]
+        d_tau -= ((d_tau * g).sum(axis=1) / gg)[:, None] * g
+        step = -(d_tau * residual).sum(axis=1) / np.maximum((d_tau * d_tau).sum(axis=1), 1e-300)
+        tau = np.clip(tau + np.clip(step, -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES), low, high)
     g, _ = sinc_and_slope(k - tau[:, None], bandwidth)
-    amplitude = np.einsum("pk,pk->p", samples, g) / np.einsum("pk,pk->p", g, g)
-    cost = np.einsum("pk,pk->p", samples - amplitude[:, None] * g, samples - amplitude[:, None] * g)
-    return tau, amplitude, cost
+    amplitude = (samples * g).sum(axis=1) / (g * g).sum(axis=1)
+    residual = samples - amplitude[:, None] * g
+    return tau, amplitude, (residual * residual).sum(axis=1)
 
 
 def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], bandwidth):
@@ -79,52 +78,100 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
     return tau, amplitude, cost
 
 
-def _fit_cluster(rir, tau, amplitude, bandwidth):
-    """Joint Gauss-Newton (Levenberg-damped) on (A, tau) of pulses whose supports overlap,
-    started from their separate fits. Returns tau, A and each pulse's share of the residual
-    (the residual energy on its own support)."""
-    tau = tau.astype(np.float64).copy()
-    amplitude = amplitude.astype(np.float64).copy()
-    first = int(np.rint(tau.min())) - HALF_WIDTH - 1
-    last = int(np.rint(tau.max())) + HALF_WIDTH + 1
-    k = np.arange(first, last + 1, dtype=np.float64)
-    samples = rir[first : last + 1]
-    m = tau.size
+def _fit_clusters(rir, clusters, tau, amplitude, bandwidth):
+    """Joint Gauss-Newton on (A, tau) of each cluster of pulses whose supports overlap, all
+    clusters at once (padded to the largest), started from the pulses' separate fits.
+    Returns tau, A and each pulse's share of the residual (its energy on the pulse's support)."""
+    n_clusters, size = len(clusters), max(len(c) for c in clusters)
+    members = np.full((n_clusters, size), -1)
+    for row, cluster in enumerate(clusters):
+        members[row, : len(cluster)] = cluster
+    real = members >= 0
+    t = np.where(real, tau[members], 0.0)
+    a = np.where(real, amplitude[members], 0.0)
+    centre = np.rint(np.where(real, t, np.inf))
+    first = np.min(centre, axis=1).astype(np.int64) - HALF_WIDTH
+    last = np.max(np.where(real, centre, -np.inf), axis=1).astype(np.int64) + HALF_WIDTH
+    k = first[:, None] + np.arange(int(np.max(last - first)) + 1)[None, :]  # (C, K)
+    inside = k <= last[:, None]
+    samples = np.where(inside, rir[np.minimum(k, rir.size - 1)], 0.0)
+    kf = k.astype(np.float64)[:, None, :]
+    pad = np.concatenate([~real, ~real], axis=1).astype(np.float64)  # pins the padding
+
+    def pulses(t):
+        support = (np.abs(kf - np.rint(t)[:, :, None]) <= HALF_WIDTH) & real[:, :, None] & inside[:, None, :]
+        g, slope = sinc_and_slope(kf - t[:, :, None], bandwidth)
+        return g * support, slope * support, support
+
     for _ in range(CLUSTER_ITERATIONS):
-        support = np.abs(k[None, :] - np.rint(tau)[:, None]) <= HALF_WIDTH
-        g, slope = sinc_and_slope(k[None, :] - tau[:, None], bandwidth)
-        g, slope = g * support, slope * support
-        residual = samples - amplitude @ g
-        jacobian = np.concatenate([g, -amplitude[:, None] * slope])  # (2m, K)
-        normal = jacobian @ jacobian.T
-        normal[np.diag_indices(2 * m)] *= 1.0 + 1e-6
-        step = np.linalg.solve(normal, jacobian @ residual)
-        amplitude += step[:m]
-        tau += np.clip(step[m:], -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES)
-    support = np.abs(k[None, :] - np.rint(tau)[:, None]) <= HALF_WIDTH
-    g, _ = sinc_and_slope(k[None, :] - tau[:, None], bandwidth)
-    residual = samples - amplitude @ (g * support)
-    return tau, amplitude, support @ residual**2
+        g, slope, _ = pulses(t)
+        residual = samples - np.einsum("cm,cmk->ck", a, g)
+        jacobian = np.concatenate([g, -a[:, :, None] * slope], axis=1)  # (C, 2m, K)
+        normal = np.einsum("cik,cjk->cij", jacobian, jacobian)
+        diagonal = np.einsum("cii->ci", normal)
+        normal[:, np.arange(2 * size), np.arange(2 * size)] = diagonal * (1.0 + 1e-6) + pad + 1e-300
+        step = np.linalg.solve(normal, np.einsum("cik,ck->ci", jacobian, residual)[..., None])[..., 0]
+        a = a + step[:, :size]
+        t = t + np.clip(step[:, size:], -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES)
+    g, _, support = pulses(t)
+    residual = samples - np.einsum("cm,cmk->ck", a, g)
+    share = np.einsum("cmk,ck->cm", support.astype(np.float64), residual**2)
+    tau, amplitude = tau.copy(), amplitude.copy()
+    cost = np.zeros(tau.size)
+    tau[members[real]], amplitude[members[real]], cost[members[real]] = t[real], a[real], share[real]
+    return tau, amplitude, cost
 
 
 def fit_pulses(
     rir: NDArray[np.float64], initial_tau: NDArray[np.float64], bandwidth: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Least-squares delays, amplitudes and residual energies of the pulses near the sorted
-    `initial_tau` (samples): each alone, jointly where neighbours are closer than
-    2 HALF_WIDTH + 1 samples. Every centre must lie HALF_WIDTH + 1 samples inside `rir`."""
+    `initial_tau` (samples): each alone, jointly where neighbours' supports may overlap.
+    Every centre must lie HALF_WIDTH + 1 samples inside `rir`."""
     tau, amplitude, cost = fit_isolated(rir, initial_tau, bandwidth)
     if tau.size < 2:
         return tau, amplitude, cost
-    close = np.diff(initial_tau) <= 2 * HALF_WIDTH
+    close = np.diff(initial_tau) <= 2 * HALF_WIDTH + 1  # supports may share a sample
     if not np.any(close):
         return tau, amplitude, cost
-    cluster = np.concatenate([[0], np.cumsum(~close)])  # runs of peaks joined by small gaps
+    label = np.concatenate([[0], np.cumsum(~close)])  # runs of peaks joined by small gaps
     in_pair = np.concatenate([close, [False]]) | np.concatenate([[False], close])
-    for label in np.unique(cluster[in_pair]):
-        members = np.flatnonzero(cluster == label)
-        tau[members], amplitude[members], cost[members] = _fit_cluster(rir, tau[members], amplitude[members], bandwidth)
+    clusters = [np.flatnonzero(label == value) for value in np.unique(label[in_pair])]
+    joint_tau, joint_amplitude, joint_cost = _fit_clusters(rir, clusters, tau, amplitude, bandwidth)
+    joint = np.concatenate(clusters)
+    tau[joint], amplitude[joint], cost[joint] = joint_tau[joint], joint_amplitude[joint], joint_cost[joint]
     return tau, amplitude, cost
+
+
+def refit_with(
+    rir: NDArray[np.float64],
+    tau: NDArray[np.float64],
+    amplitude: NDArray[np.float64],
+    cost: NDArray[np.float64],
+    new_tau: NDArray[np.float64],
+    bandwidth: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Add the pulses starting at `new_tau` to a fit: only the new pulses and the fitted ones
+    whose supports may overlap theirs (transitively) are fitted again."""
+    start = np.concatenate([tau, new_tau])
+    order = np.argsort(start)
+    start = start[order]
+    is_new = np.concatenate([np.zeros(tau.size, bool), np.ones(new_tau.size, bool)])[order]
+    label = np.concatenate([[0], np.cumsum(np.diff(start) > 2 * HALF_WIDTH + 1)])
+    touched = np.isin(label, label[is_new])
+    all_tau = start.copy()
+    all_amplitude = np.concatenate([amplitude, np.zeros(new_tau.size)])[order]
+    all_cost = np.concatenate([cost, np.zeros(new_tau.size)])[order]
+    all_tau[touched], all_amplitude[touched], all_cost[touched] = fit_pulses(rir, start[touched], bandwidth)
+    return all_tau, all_amplitude, all_cost
+
+
+def render_pulses(length: int, tau: NDArray[np.float64], amplitude: NDArray[np.float64], bandwidth: float) -> NDArray[np.float64]:
+    """The modelled RIR: every pulse A sinc(B (k - tau)) on its 5 samples, summed."""
+    k = np.rint(tau).astype(np.int64)[:, None] + OFFSETS[None, :]
+    g, _ = sinc_and_slope(k - tau[:, None], bandwidth)
+    keep = (k >= 0) & (k < length)
+    return np.bincount(k[keep], weights=(amplitude[:, None] * g)[keep], minlength=length)
 
 
 def estimate_bandwidth(rirs: NDArray[np.float64], peak_indices: NDArray[np.int64]) -> float:
