@@ -36,6 +36,8 @@ MAX_CANDIDATES = 3
 CHI2_GATE = 16.0
 #: A peak at least this many times its group's other peaks may hold two merged echoes.
 MERGED_AMPLITUDE_RATIO = 1.6
+#: Largest ratio of amplitude x path between the channels of one group.
+AMPLITUDE_SPREAD = 1.25
 
 
 def group_lockstep(
@@ -146,28 +148,32 @@ def group_consistent(
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
     amps = np.abs(np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1))
-    passed = np.flatnonzero(located.chi2 <= chi2_gate)
+    # One source's echo falls off as 1 / path, so amplitude x path is alike in every channel;
+    # where two echoes of equal path arrive together the peak holds twice that.
+    strength = amps * times
+    merged = strength >= MERGED_AMPLITUDE_RATIO * strength.min(axis=1, keepdims=True)
+    single = strength / np.where(merged, 2.0, 1.0)
+    consistent = single.max(axis=1) <= AMPLITUDE_SPREAD * single.min(axis=1)
+    passed = np.flatnonzero((located.chi2 <= chi2_gate) & consistent)
     passed = passed[np.argsort(located.chi2[passed])].tolist()
     peaks_of = index.tolist()
+    merged_of = merged.tolist()
     uses: list[dict[int, int]] = [{} for _ in range(n_channels)]  # peak -> groups holding it
+    uses_merged: list[dict[int, bool]] = [{} for _ in range(n_channels)]
     chosen: list[int] = []
-    for sharing in (False, True):
-        for c in passed:
-            held = [uses[ch].get(peak, 0) for ch, peak in enumerate(peaks_of[c])]
-            if not sharing:
-                if any(held):
-                    continue
-            else:
-                # Two echoes that arrive together in a channel leave one peak of about twice
-                # their amplitude there: such a peak may serve two groups, no more.
-                if max(held) != 1 or min(held) != 0:
-                    continue
-                shared = np.array(held) == 1
-                if np.any(amps[c, shared] < MERGED_AMPLITUDE_RATIO * np.median(amps[c, ~shared])):
-                    continue
-            chosen.append(c)
-            for ch, peak in enumerate(peaks_of[c]):
-                uses[ch][peak] = held[ch] + 1
+    for c in passed:
+        held = [uses[ch].get(peak, 0) for ch, peak in enumerate(peaks_of[c])]
+        # a peak serves one group, or two when both see in it two merged echoes
+        if any(h > 1 or (h == 1 and not merged_of[c][ch]) for ch, h in enumerate(held)):
+            continue
+        if any(h == 1 for h in held) and not all(
+            uses_merged[ch].get(peak, False) for ch, peak in enumerate(peaks_of[c]) if held[ch] == 1
+        ):
+            continue
+        chosen.append(c)
+        for ch, peak in enumerate(peaks_of[c]):
+            uses[ch][peak] = held[ch] + 1
+            uses_merged[ch][peak] = merged_of[c][ch]
     chosen = np.array(chosen, dtype=np.int64)
     chosen = chosen[np.argsort(times[chosen].mean(axis=1))] if chosen.size else chosen
     return Groups(

@@ -1,7 +1,9 @@
 """Virtual (image) source localization from the four ranges of one peak group (thesis 3.2.2).
 
 `locate_thesis` is the thesis's closed form (eqs. 3.6-3.8, z from appendix A.3), which holds
-for the regular tetrahedron of thesis section 3.2.2 only. `locate` is exact for any array: a
+for the regular tetrahedron of thesis section 3.2.2 only. Its y carries the thesis's sign slip:
+eq. 3.6 has + d31^2 - d41^2 where the algebra (eq. 3.4 minus eq. 3.5) gives - d31^2 + d41^2,
+an error of (d31^2 - d41^2) / a, kept here because thesis mode reproduces the thesis. `locate` is exact for any array: a
 linear solve of the differenced range equations, then Gauss-Newton on all ranges, with the
 position covariance propagated from the range variances.
 """
@@ -30,7 +32,7 @@ def locate_thesis(ranges_m: ArrayLike, edge_m: float) -> NDArray[np.float64]:
     a = edge_m
     r1 = r[..., 0]
     d21, d31, d41 = r[..., 1] - r1, r[..., 2] - r1, r[..., 3] - r1
-    y = (-2 * r1 * (d31 - d41) + d31**2 - d41**2) / (2 * a)  # eq. 3.6
+    y = (-2 * r1 * (d31 - d41) + d31**2 - d41**2) / (2 * a)  # eq. 3.6 as printed (sign slip)
     x = (2 * r1 * (d41 + d31 - 2 * d21) + d41**2 + d31**2 - 2 * d21**2) / (-2 * np.sqrt(3) * a)  # eq. 3.8
     z = (2 * d21 * r1 + d21**2 - 2 * np.sqrt(3) / 3 * a * x + a**2 / 3) / (2 * np.sqrt(6) / 3 * a)  # A.3
     return np.stack([x, y, z], axis=-1)

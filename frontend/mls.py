@@ -74,11 +74,18 @@ def mls(order: int) -> NDArray[np.float64]:
     return 2.0 * _mls_bits(int(order)).astype(np.float64) - 1.0
 
 
-def _check_period(recording: ArrayLike, sequence: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _check_period(
+    recording: ArrayLike, sequence: ArrayLike, rir_samples: int | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     y = np.atleast_2d(np.asarray(recording, dtype=np.float64))
     s = np.asarray(sequence, dtype=np.float64)
     if s.ndim != 1 or s.size < 3:
         raise AcousticSlamError("the MLS must be one period: a 1-D sequence of at least 3 values")
+    if rir_samples is not None and rir_samples > s.size:
+        raise AcousticSlamError(
+            f"an MLS period of {s.size} samples cannot hold an RIR of {rir_samples} samples: "
+            "the tail would time-alias onto the start (thesis eq. 2.6); use a higher MLS order"
+        )
     if y.shape[-1] != s.size:
         raise AcousticSlamError(
             f"each recording must hold exactly one steady-state period ({s.size} samples), got {y.shape[-1]}"
@@ -95,7 +102,7 @@ def _remove_floor(correlation: NDArray[np.float64]) -> NDArray[np.float64]:
     return (correlation + correlation.sum(axis=-1, keepdims=True)) / (n + 1)
 
 
-def deconvolve(recording: ArrayLike, sequence: ArrayLike) -> NDArray[np.float64]:
+def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | None = None) -> NDArray[np.float64]:
     """RIRs from one steady-state period by circular cross-correlation with the MLS (FFT).
 
     Parameters
@@ -104,13 +111,15 @@ def deconvolve(recording: ArrayLike, sequence: ArrayLike) -> NDArray[np.float64]
         One period of the recording per channel.
     sequence : (N,) array
         One period of the +-1 MLS that was played.
+    rir_samples : int, optional
+        How long the room's response is expected to be; refused if longer than N.
 
     Returns
     -------
     (M, N) array
         The periodic impulse response (thesis eq. 2.6): h[k] summed over k + iN.
     """
-    y, s = _check_period(recording, sequence)
+    y, s = _check_period(recording, sequence, rir_samples)
     n = s.size
     correlation = np.fft.irfft(np.fft.rfft(y, axis=-1) * np.conj(np.fft.rfft(s))[None, :], n=n, axis=-1)
     return _remove_floor(correlation)
@@ -153,12 +162,14 @@ def _fwht(values: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
-def deconvolve_hadamard(recording: ArrayLike, sequence: ArrayLike) -> NDArray[np.float64]:
+def deconvolve_hadamard(
+    recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | None = None
+) -> NDArray[np.float64]:
     """The same RIRs as `deconvolve`, by the Cohn-Lempel fast M-sequence transform.
 
     Parameters and result as for `deconvolve`; `sequence` must be a +-1 MLS.
     """
-    y, s = _check_period(recording, sequence)
+    y, s = _check_period(recording, sequence, rir_samples)
     n = s.size
     if (n + 1) & n or not np.all(np.abs(s) == 1):
         raise AcousticSlamError("the fast Hadamard transform needs a +-1 MLS of length 2^m - 1")

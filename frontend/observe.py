@@ -32,6 +32,11 @@ MIN_ECHO_PATH_M = 0.6
 DEFAULT_MAX_PATH_M = 20.0
 #: Model error floor on every peak's timing (samples), added to the noise-limited spread.
 TIMING_FLOOR_SAMPLES = 0.02
+#: A pulse fit whose residual energy exceeds MISFIT_SIGMAS^2 noise variances, and
+#: (MISFIT_FRACTION x amplitude)^2, was bent by an arrival it did not resolve.
+MISFIT_SIGMAS = 6.0
+MISFIT_FRACTION = 0.01
+BLENDED_CONFIDENCE = 0.3
 #: A wall whose point lies this far (m) behind a nearer observed wall is a higher-order phantom.
 BEHIND_TOLERANCE_M = 0.05
 
@@ -58,8 +63,9 @@ class WallObservation:
     delays : (4,) array
         The echo's arrival at each microphone (samples).
     first_order_confidence : float
-        1.0 when nothing in this scan contradicts a first-order wall; near 0 when the wall
-        lies behind another, nearer wall of the same scan (a higher-order phantom).
+        1.0 when nothing in this scan contradicts a clean first-order wall; 0.05 when the wall
+        lies behind another, nearer wall of the same scan (a higher-order phantom); times 0.3
+        when a channel's echo was bent by an arrival the pulse fit could not separate.
     """
 
     normal: NDArray[np.float64]
@@ -123,7 +129,11 @@ def observe_walls(
     -------
     list of WallObservation, nearest first.
     """
-    mode = FrontendMethod(method)
+    try:
+        mode = FrontendMethod(method)
+    except ValueError:
+        choices = ", ".join(m.value for m in FrontendMethod)
+        raise AcousticSlamError(f"unknown frontend method {method!r}: choose one of {choices}") from None
     if not (np.isfinite(fs) and fs > 0):
         raise AcousticSlamError(f"the sample rate must be positive, got fs = {fs}")
     if not (np.isfinite(c) and c > 0):
@@ -157,7 +167,7 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
     start = direct.delays_samples.max() + MIN_ECHO_PATH_M * samples_per_metre
     end = int(np.ceil(max_path_m * samples_per_metre)) + 3
     information = timing_information(direct.bandwidth)
-    delays, amplitudes, sigmas = [], [], []
+    delays, amplitudes, sigmas, blended = [], [], [], []
     for peaks in find_peaks_per_channel(h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth):
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
         # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
@@ -166,6 +176,7 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
         delays.append(peaks.delays_samples)
         amplitudes.append(peaks.amplitudes)
         sigmas.append(np.hypot(spread, TIMING_FLOOR_SAMPLES))
+        blended.append(peaks.fit_residuals > np.maximum(MISFIT_SIGMAS**2 * peaks.noise_sigma**2, (MISFIT_FRACTION * peaks.amplitudes) ** 2))
     groups = group_consistent(delays, amplitudes, sigmas, array.microphones, samples_per_metre)
     if len(groups) == 0:
         return []
@@ -174,6 +185,9 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
     jacobian = wall_point_jacobian(virtual, array.source)
     covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
     confidence = _first_order_confidence(normals, offsets)
+    # an echo bent by an unresolved neighbour in any channel gives a less certain wall
+    bent = np.any([blended[ch][groups.peak_index[:, ch]] for ch in range(h.shape[0])], axis=0)
+    confidence = np.where(bent, BLENDED_CONFIDENCE * confidence, confidence)
     order = np.argsort(offsets)
     return [
         WallObservation(normals[g], float(offsets[g]), covariances[g], virtual[g], groups.delays_samples[g], float(confidence[g]))

@@ -29,9 +29,9 @@ from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_pulses, refit_wit
 NOISE_SIGMAS = 6.0
 #: Below this fraction of the strongest sample nothing counts as a peak (noiseless RIRs).
 RELATIVE_FLOOR = 1e-4
-#: A local maximum within SIDELOBE_SAMPLES of a peak that is more than 1 / ratio times
-#: stronger is taken for its sidelobe, the ratio being twice the pulse's measured sidelobe
-#: level (0.128 for a full-band sinc); a pulse without sidelobes (Peterson's) drops nothing.
+#: A local maximum within SIDELOBE_SAMPLES of a much stronger peak, below twice that peak's
+#: sidelobe envelope (the measured sidelobe level falling as 1 / distance), is taken for its
+#: sidelobe; a pulse without sidelobes (Peterson's) drops nothing.
 SIDELOBE_SAMPLES = 8
 #: Pulses whose tails stay below this fraction of their peak count as free of sidelobes;
 #: for them the fit's residual is searched again for arrivals hidden beside stronger ones.
@@ -117,8 +117,12 @@ def local_maxima(
     if index.size < 2 or sidelobe_level < NO_SIDELOBES:
         return index
     values = rir[index]
-    near = np.abs(index[:, None] - index[None, :]) <= SIDELOBE_SAMPLES
-    dominated = np.any(near & (values[None, :] * 2.0 * sidelobe_level > values[:, None]), axis=1)
+    # a sinc's sidelobes fall as 1 / distance: the measured level (at 3 samples and beyond)
+    # scaled that way, with a margin of 2 for sidelobes of several peaks adding up
+    distance = np.abs(index[:, None] - index[None, :]).astype(np.float64)
+    envelope = np.where(distance <= SIDELOBE_SAMPLES, sidelobe_level * 3.0 / np.maximum(distance, 2.0), 0.0)
+    np.fill_diagonal(envelope, 0.0)
+    dominated = np.any(2.0 * envelope * values[None, :] > values[:, None], axis=1)
     return index[~dominated]
 
 
@@ -240,6 +244,11 @@ def find_peaks_per_channel(
             if hidden.size == 0:
                 break
             tau, amplitude, cost = refit_with(flat, tau, amplitude, cost, hidden, bandwidth)
+            # a component the joint fit left below the threshold (or negative) was not an arrival
+            row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
+            strong = amplitude > np.asarray(levels)[row]
+            if not np.all(strong):
+                tau, amplitude, cost = fit_pulses(flat, tau[strong], bandwidth)
     row_of = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     return [
         Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])

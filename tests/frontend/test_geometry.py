@@ -1,0 +1,87 @@
+"""Virtual-source localization and walls from virtual sources, against closed-form cases."""
+
+import numpy as np
+import pytest
+
+from frontend.array import DEFAULT_ARRAY, tetrahedron_microphones
+from frontend.localization import locate, locate_thesis
+from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
+
+MICS = DEFAULT_ARRAY.microphones
+
+
+def ranges_from(point):
+    return np.linalg.norm(MICS - point, axis=1)
+
+
+@pytest.mark.parametrize("point", [[3.0, 0.2, 0.1], [-1.2, 4.0, -2.5], [0.3, -0.4, 9.0]])
+def test_thesis_closed_form_and_its_sign_slip_in_y(point):
+    """Eqs. 3.7-3.8 (x) and A.3 (z) are exact. Eq. 3.6 (and A.3) has the quadratic terms of y
+    with the wrong sign: subtracting eq. 3.5 from 3.4 gives 2 a y = r4^2 - r3^2, i.e.
+    + d41^2 - d31^2, so the thesis's y is off by (d31^2 - d41^2) / a (9 cm for a source 4 m
+    to the side). Thesis mode keeps the slip, as the thesis computed it."""
+    point = np.array(point)
+    r = ranges_from(point)
+    d31, d41 = r[2] - r[0], r[3] - r[0]
+    thesis = locate_thesis(r, 0.15)
+    assert thesis[0] == pytest.approx(point[0], abs=1e-9)
+    assert thesis[2] == pytest.approx(point[2], abs=1e-9)
+    assert thesis[1] == pytest.approx(point[1] + (d31**2 - d41**2) / 0.15, abs=1e-9)
+
+
+def test_least_squares_source_is_exact_and_its_covariance_matches_monte_carlo():
+    point = np.array([2.5, -1.0, 0.7])
+    exact = locate(ranges_from(point)[None, :], MICS, 1e-4)
+    np.testing.assert_allclose(exact.positions[0], point, atol=1e-9)
+    assert exact.chi2[0] < 1e-12
+    rng = np.random.default_rng(0)
+    sigma = 2e-4
+    noisy = ranges_from(point)[None, :] + sigma * rng.standard_normal((4000, 4))
+    located = locate(noisy, MICS, sigma)
+    empirical = np.cov(located.positions.T)
+    assert np.linalg.norm(empirical - located.covariances[0]) < 0.1 * np.linalg.norm(located.covariances[0])
+    assert np.mean(located.chi2) == pytest.approx(1.0, rel=0.1)  # 4 ranges, 3 unknowns
+
+
+def test_any_array_not_only_the_tetrahedron():
+    mics = np.vstack([tetrahedron_microphones(0.2), [[0.05, 0.05, 0.3]]])
+    point = np.array([1.0, 2.0, 3.0])
+    located = locate(np.linalg.norm(mics - point, axis=1)[None, :], mics, 1e-4)
+    np.testing.assert_allclose(located.positions[0], point, atol=1e-9)
+
+
+def mirror(point, normal, offset):
+    return point - 2.0 * (normal @ point + offset) * normal
+
+
+def test_bisector_returns_the_mirror_plane_exactly():
+    rng = np.random.default_rng(3)
+    source = DEFAULT_ARRAY.source
+    for _ in range(20):
+        normal = rng.standard_normal(3)
+        normal /= np.linalg.norm(normal)
+        offset = rng.uniform(0.5, 6.0)  # the robot's side of the wall
+        normals, offsets = wall_bisector(mirror(source, normal, offset)[None, :], source)
+        np.testing.assert_allclose(normals[0], normal, atol=1e-12)
+        assert offsets[0] == pytest.approx(offset, abs=1e-12)
+
+
+def test_thesis_wall_is_off_by_the_loudspeaker_offset():
+    """Co-located approximation d_r = d_v / 2: for a wall straight ahead at d, the image of the
+    loudspeaker (0.15 m ahead) is 2 d - 0.15 ahead, so the thesis puts the wall 0.075 m short."""
+    source = DEFAULT_ARRAY.source
+    ahead = mirror(source, np.array([-1.0, 0.0, 0.0]), 2.0)
+    normals, offsets = wall_thesis(ahead[None, :])
+    np.testing.assert_allclose(normals[0], [-1.0, 0.0, 0.0])
+    assert offsets[0] == pytest.approx(2.0 - 0.075)
+
+
+def test_wall_point_jacobian_against_finite_differences():
+    virtual = np.array([[4.0, 1.0, -0.5]])
+    source = DEFAULT_ARRAY.source
+    jacobian = wall_point_jacobian(virtual, source)[0]
+    for axis in range(3):
+        delta = np.zeros(3)
+        delta[axis] = 1e-4
+        numeric = (wall_points(*wall_bisector(virtual + delta, source)) - wall_points(*wall_bisector(virtual - delta, source)))[0] / 2e-4
+        np.testing.assert_allclose(jacobian[:, axis], numeric, atol=1e-6)

@@ -1,0 +1,174 @@
+"""observe_walls end to end: simulated and pyroomacoustics RIRs, hard cases, bad input."""
+
+import numpy as np
+import pyroomacoustics as pra
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from frontend import observe_walls
+from frontend.errors import AcousticSlamError
+from frontend.observe import DEFAULT_MAX_PATH_M
+from sim import Pose, ShoeboxRoom, transducers
+
+from .conftest import FS, C, images_in_robot_frame, match, measured_rirs, true_walls
+
+
+def clean_case(seed: int):
+    """A random shoebox room and pose (every transducer >= 0.5 m from every wall) whose
+    first-order echoes lie more than 2 samples from every other arrival at every microphone."""
+    rng = np.random.default_rng(seed)
+    for _ in range(5000):
+        room = ShoeboxRoom(rng.uniform(3.0, 12.0, 3))
+        pose = Pose(*rng.uniform(0.7, room.dimensions - 0.7), rng.uniform(-np.pi, np.pi))
+        body = transducers(pose)
+        if not all(room.contains(p, 0.5) for p in [*body.microphones, body.source]):
+            continue
+        rirs, response = measured_rirs(room, pose)
+        delays = response.delays_samples
+        first = np.flatnonzero(response.images.orders == 1)
+        gaps = np.abs(delays[:, first, None] - delays[:, None, :])
+        gaps[:, np.arange(first.size), first] = np.inf
+        if np.all(gaps > 2.0):
+            return room, pose, rirs, response
+    raise AssertionError("no clean case found")
+
+
+def assert_no_invented_walls(observations, response, pose):
+    """Every observation the frontend is sure of (confidence 1) belongs to one of the room's
+    image sources, within 5 mm or three times its own stated uncertainty."""
+    images = images_in_robot_frame(response, pose)
+    for observation in observations:
+        if observation.first_order_confidence < 1.0:
+            continue
+        tolerance = max(0.005, 3.0 * np.sqrt(np.trace(observation.covariance)))
+        assert np.min(np.linalg.norm(images - observation.virtual_source, axis=1)) < tolerance
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_every_first_order_wall_in_range_is_observed_exactly(seed):
+    room, pose, rirs, response = clean_case(seed)
+    observations = observe_walls(rirs, FS)
+    normals, offsets = true_walls(room, pose)
+    path = np.linalg.norm(images_in_robot_frame(response, pose)[response.images.orders == 1][:, None, :]
+                          - transducers(Pose(0, 0, 0, 0)).microphones[None], axis=2).max(axis=1)
+    walls_of_first = np.argmax(response.images.reflections[response.images.orders == 1], axis=1)
+    for wall, longest in zip(walls_of_first, path):
+        if longest > DEFAULT_MAX_PATH_M - 0.1:
+            continue
+        errors = [(angle, offset) for w, angle, offset in (match(o, normals, offsets) for o in observations)
+                  if w == wall and angle < 1.0 and abs(offset) < 0.01]
+        assert errors, f"wall {wall} at {offsets[wall]:.2f} m not observed"
+        angle, offset = min(errors)
+        assert angle <= 0.05 and abs(offset) <= 1e-3
+    assert_no_invented_walls(observations, response, pose)
+
+
+def test_pyroomacoustics_rirs_give_the_same_walls():
+    """pyroomacoustics' own fractional delay (a Hann-windowed full-band sinc), its 40-sample
+    global delay removed, zero-padded to one MLS-15 period as a measurement would be."""
+    dims = np.array([6.0, 5.0, 3.0])
+    pose = Pose(2.0, 2.3, 1.4, 0.4)
+    body = transducers(pose)
+    room = pra.ShoeBox(dims, fs=int(FS), max_order=2, materials=pra.Material(1 - 0.2**2))
+    room.add_source(body.source)
+    room.add_microphone_array(body.microphones.T)
+    room.compute_rir()
+    delay = pra.constants.get("frac_delay_length") // 2
+    length = min(len(channel[0]) for channel in room.rir) - delay
+    rirs = np.zeros((4, 32767))
+    rirs[:, :length] = [channel[0][delay : delay + length] for channel in room.rir]
+    observations = observe_walls(rirs, FS, c=room.c)
+    normals, offsets = true_walls(ShoeboxRoom(dims), pose)
+    found = {}
+    for observation in observations:
+        wall, angle, offset = match(observation, normals, offsets)
+        if angle < 1.0 and abs(offset) < 0.01:
+            found[wall] = (angle, offset)
+    assert sorted(found) == list(range(6))
+    for wall, (angle, offset) in found.items():
+        assert abs(offset) < 0.005 and angle < 0.5, (wall, angle, offset)
+
+
+def test_two_equidistant_walls_are_both_resolved_or_neither_reported():
+    """The thesis room at (7.44, 7.46, 5): the east and north walls 2.56 and 2.54 m away."""
+    room = ShoeboxRoom([10.0, 10.0, 10.0])
+    for heading_deg in (0.0, 45.0, 90.0, 200.0):
+        pose = Pose(7.44, 7.46, 5.0, np.deg2rad(heading_deg))
+        rirs, response = measured_rirs(room, pose)
+        observations = observe_walls(rirs, FS)
+        normals, offsets = true_walls(room, pose)
+        assert_no_invented_walls(observations, response, pose)
+        seen = {w: (a, o) for w, a, o in (match(obs, normals, offsets) for obs in observations) if a < 1.0 and abs(o) < 0.01}
+        assert (1 in seen) == (3 in seen)
+        for wall in (1, 3):
+            if wall in seen:
+                assert seen[wall][0] < 0.05 and abs(seen[wall][1]) < 1e-3
+
+
+def test_floor_and_ceiling_at_half_height_are_both_observed():
+    room = ShoeboxRoom([10.0, 10.0, 10.0])
+    pose = Pose(1.5, 1.5, 5.0, 0.0)
+    rirs, _ = measured_rirs(room, pose)
+    normals, offsets = true_walls(room, pose)
+    walls = {match(o, normals, offsets)[0] for o in observe_walls(rirs, FS) if match(o, normals, offsets)[1] < 0.05}
+    assert walls == {0, 1, 2, 3, 4, 5}
+
+
+def test_speed_of_sound_is_measured_from_the_direct_sound():
+    """The room at 30 C (c = 349.5 m/s) heard by a robot that assumes 343 m/s: the ranges are
+    1.9 % short, no longer consistent with the array, and the walls are lost or misplaced."""
+    room = ShoeboxRoom([8.0, 6.0, 3.0])
+    pose = Pose(2.0, 2.5, 1.2, 0.3)
+    rirs, _ = measured_rirs(room, pose, c=349.5)
+    normals, offsets = true_walls(room, pose)
+
+    def walls_and_worst_error(**kwargs):
+        matches = [match(o, normals, offsets) for o in observe_walls(rirs, FS, **kwargs)]
+        near = {w: abs(e) for w, a, e in matches if a < 1.0 and abs(e) < 0.3}
+        return len(near), max(near.values(), default=np.inf)
+
+    walls, worst = walls_and_worst_error()
+    assert walls < 6 or worst > 0.02
+    walls, worst = walls_and_worst_error(estimate_c=True)
+    assert walls == 6 and worst < 1e-3
+
+
+def test_thesis_mode_finds_the_near_walls_within_centimetres():
+    """Integer peaks, the co-located wall and eq. 3.6's slip: a few cm, as the thesis found."""
+    room = ShoeboxRoom([10.0, 10.0, 10.0])
+    pose = Pose(1.5, 1.5, 5.0, 0.0)
+    rirs, _ = measured_rirs(room, pose)
+    observations = observe_walls(rirs, FS, method="thesis")
+    normals, offsets = true_walls(room, pose)
+    near = [match(o, normals, offsets) for o in observations]
+    assert {w for w, a, o in near if a < 5.0} >= {0, 2}
+    for wall, angle, offset in near:
+        if wall in (0, 2) and angle < 5.0:
+            assert abs(offset) < 0.1
+
+
+@pytest.mark.parametrize(
+    "rirs, message",
+    [
+        (np.full((4, 1000), np.nan), "NaN"),
+        (np.zeros((3, 1000)), "expected 4 RIRs"),
+        (np.ones((4, 10)), "too short"),
+        (np.zeros((4, 1000)), "silent"),
+        ("not numbers", "numeric"),
+    ],
+)
+def test_bad_input_raises_the_project_error(rirs, message):
+    with pytest.raises(AcousticSlamError, match=message):
+        observe_walls(rirs, FS)
+
+
+def test_bad_parameters_raise_the_project_error():
+    rirs = np.ones((4, 1000))
+    with pytest.raises(AcousticSlamError, match="sample rate"):
+        observe_walls(rirs, 0.0)
+    with pytest.raises(AcousticSlamError, match="speed of sound"):
+        observe_walls(rirs, FS, c=-1.0)
+    with pytest.raises(AcousticSlamError, match="unknown frontend method 'magic'"):
+        observe_walls(rirs, FS, method="magic")

@@ -1,0 +1,97 @@
+"""Peak timing: the three estimators, the noise-derived threshold, and the Cramer-Rao bound."""
+
+import numpy as np
+import pytest
+
+from frontend.errors import AcousticSlamError
+from frontend.peaks import PeakMethod, find_peaks
+from frontend.pulse import OFFSETS, PETERSON_BANDWIDTH, sinc_and_slope
+from sim import Pulse, render_rirs
+
+RNG_TAUS = np.random.default_rng(11).uniform(0.0, 1.0, 300)
+
+
+def isolated_pulse_errors(method: PeakMethod, bandwidth=None) -> np.ndarray:
+    errors = []
+    for frac in RNG_TAUS:
+        tau = 60.0 + frac
+        rir = render_rirs([[20.3, tau]], [[5.0, 1.0]], 200, Pulse.PETERSON)[0]
+        peaks = find_peaks(rir, method, start=40, bandwidth=bandwidth)
+        assert len(peaks) == 1
+        errors.append(peaks.delays_samples[0] - tau)
+    return np.array(errors)
+
+
+def test_baseline_error_is_the_quantisation_floor():
+    """Integer picking of a uniform fractional delay: RMS 1/sqrt(12) = 0.289 samples."""
+    rms = np.sqrt(np.mean(isolated_pulse_errors(PeakMethod.BASELINE) ** 2))
+    assert rms == pytest.approx(1 / np.sqrt(12), rel=0.08)
+
+
+def test_quadratic_is_biased_and_the_pulse_fit_is_not():
+    quadratic = np.sqrt(np.mean(isolated_pulse_errors(PeakMethod.QUADRATIC) ** 2))
+    default = np.sqrt(np.mean(isolated_pulse_errors(PeakMethod.DEFAULT) ** 2))
+    assert 0.01 < quadratic < 0.1  # the thesis's ~0.03 sample bias floor
+    assert default < 1e-6
+
+
+def test_bandwidth_is_measured_on_the_strongest_peak():
+    peterson = render_rirs([[20.3]], [[5.0]], 60, Pulse.PETERSON)[0]
+    assert find_peaks(peterson, start=10).bandwidth == pytest.approx(PETERSON_BANDWIDTH, abs=1e-6)
+    k = np.arange(80.0)
+    full_band = np.sinc(k - 40.37) * np.hanning(80)  # a windowed full-band fractional delay
+    assert find_peaks(full_band).bandwidth == pytest.approx(1.0, abs=0.02)
+
+
+def test_overlapping_and_hidden_arrivals_are_fitted_jointly():
+    taus = [[20.0, 70.2, 73.4, 100.6, 102.9]]  # 3.2 apart (two maxima); 2.3 apart, 5x weaker
+    rir = render_rirs(taus, [[5.0, 1.0, 0.8, 1.0, 0.2]], 200, Pulse.PETERSON)[0]
+    peaks = find_peaks(rir, start=40, bandwidth=PETERSON_BANDWIDTH)
+    np.testing.assert_allclose(peaks.delays_samples, taus[0][1:], atol=1e-6)
+    np.testing.assert_allclose(peaks.amplitudes, [1.0, 0.8, 1.0, 0.2], atol=1e-6)
+
+
+def test_threshold_follows_the_noise_floor_and_noise_makes_no_peaks():
+    rng = np.random.default_rng(2)
+    noise = 0.01 * rng.standard_normal(32767)
+    peaks = find_peaks(noise, PeakMethod.BASELINE)
+    assert peaks.noise_sigma == pytest.approx(0.01, rel=0.1)
+    assert peaks.threshold == pytest.approx(0.06, rel=0.1)
+    assert len(peaks) == 0
+
+
+def crb_rms_samples(snr_db: float, bandwidth: float) -> tuple[float, float]:
+    """The Cramer-Rao bound on tau for the 5-sample pulse A sinc(B (k - tau)) in white noise,
+    amplitude unknown, at matched-filter SNR A^2 sum g^2 / sigma^2; RMS over the delay."""
+    variances = []
+    energies = []
+    for frac in np.linspace(-0.5, 0.5, 201):
+        g, slope = sinc_and_slope(OFFSETS - frac, bandwidth)
+        perp = slope - (slope @ g) / (g @ g) * g
+        variances.append(1.0 / (perp @ perp))  # per unit A^2 / sigma^2
+        energies.append(g @ g)
+    sigma2 = np.mean(energies) / 10 ** (snr_db / 10)  # noise variance for A = 1
+    return float(np.sqrt(sigma2 * np.mean(variances))), float(np.sqrt(sigma2))
+
+
+@pytest.mark.parametrize("snr_db", [20.0, 30.0])
+def test_pulse_fit_timing_is_within_1_5x_of_the_cramer_rao_bound(snr_db):
+    bound, sigma = crb_rms_samples(snr_db, PETERSON_BANDWIDTH)
+    rng = np.random.default_rng(int(snr_db))
+    errors = []
+    for frac in rng.uniform(0.0, 1.0, 600):
+        tau = 50.0 + frac
+        rir = render_rirs([[tau]], [[1.0]], 128, Pulse.PETERSON)[0] + sigma * rng.standard_normal(128)
+        peaks = find_peaks(rir, start=45, end=57, threshold=0.5, bandwidth=PETERSON_BANDWIDTH)
+        assert len(peaks) == 1
+        errors.append(peaks.delays_samples[0] - tau)
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    print(f"echo SNR {snr_db:.0f} dB: RMS {rms:.4f} samples, CRB {bound:.4f}, ratio {rms / bound:.2f}")
+    assert rms <= 1.5 * bound
+
+
+def test_bad_rirs_are_refused():
+    with pytest.raises(AcousticSlamError, match="NaN"):
+        find_peaks(np.array([0.0, np.inf, 1.0]))
+    with pytest.raises(AcousticSlamError, match="1-D"):
+        find_peaks(np.zeros((2, 10)))
