@@ -31,11 +31,13 @@ from frontend.localization import Located, locate
 THESIS_WINDOW_SAMPLES = 25
 THESIS_LIMIT_SAMPLES = 771
 #: Largest number of candidates per channel considered for one anchor peak.
-MAX_CANDIDATES = 3
+MAX_CANDIDATES = 6
 #: Chi-square gate of a group's range residual (1 degree of freedom for 4 microphones).
 CHI2_GATE = 16.0
 #: A peak at least this many times its group's other peaks may hold two merged echoes.
 MERGED_AMPLITUDE_RATIO = 1.6
+#: Timing spread (samples) given to a peak that holds two merged echoes.
+MERGED_SIGMA_SAMPLES = 0.3
 #: Largest ratio of amplitude x path between the channels of one group.
 AMPLITUDE_SPREAD = 1.25
 
@@ -176,11 +178,19 @@ def group_consistent(
             uses_merged[ch][peak] = merged_of[c][ch]
     chosen = np.array(chosen, dtype=np.int64)
     chosen = chosen[np.argsort(times[chosen].mean(axis=1))] if chosen.size else chosen
-    return Groups(
-        delays_samples=times[chosen],
-        peak_index=index[chosen],
-        located=Located(located.positions[chosen], located.covariances[chosen], located.chi2[chosen]),
-    )
+    result = Located(located.positions[chosen], located.covariances[chosen], located.chi2[chosen])
+    relocate = np.flatnonzero(np.any(merged[chosen], axis=1))
+    if relocate.size:
+        # A merged peak times two echoes at once: exact only if they coincide. Such a channel
+        # is given the spread of two unresolved pulses and the source found again, from the
+        # other channels where there are three of them.
+        g = chosen[relocate]
+        widened = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
+        again = locate(times[g] / samples_per_metre, microphones, widened / samples_per_metre)
+        result.positions[relocate] = again.positions
+        result.covariances[relocate] = again.covariances
+        result.chi2[relocate] = again.chi2
+    return Groups(delays_samples=times[chosen], peak_index=index[chosen], located=result)
 
 
 def _empty_groups(n_channels: int) -> Groups:
