@@ -23,10 +23,22 @@ DIRECT_SEARCH_SAMPLES = 4
 
 @dataclass(frozen=True, eq=False)
 class DirectSound:
-    """Direct-sound arrival per channel (samples), and the pulse bandwidth B they share."""
+    """The direct sound of every channel.
+
+    Attributes
+    ----------
+    delays_samples : (M,) array
+        Arrival in each channel (samples).
+    bandwidth : float
+        The pulse bandwidth B they share.
+    model_misfit : float
+        How far the pulse model is from the measured pulse: the largest RMS fit residual of a
+        channel's direct sound over its amplitude (0 for Peterson's pulse).
+    """
 
     delays_samples: NDArray[np.float64]
     bandwidth: float
+    model_misfit: float
 
 
 def measure_direct_sound(rirs: NDArray[np.float64], array: ArrayGeometry, fs: float, c: float) -> DirectSound:
@@ -44,8 +56,10 @@ def measure_direct_sound(rirs: NDArray[np.float64], array: ArrayGeometry, fs: fl
         peaks[i] = lo + int(np.argmax(channel[lo:hi]))
     bandwidth = estimate_bandwidth(rirs, peaks)
     width = rirs.shape[1]
-    flat_tau, _, _ = fit_isolated(rirs.reshape(-1), (np.arange(len(rirs)) * width + peaks).astype(np.float64), bandwidth)
-    return DirectSound(delays_samples=flat_tau - np.arange(len(rirs)) * width, bandwidth=bandwidth)
+    offsets = np.arange(len(rirs)) * width
+    tau, amplitude, cost = fit_isolated(rirs.reshape(-1), (offsets + peaks).astype(np.float64), bandwidth)
+    misfit = float(np.max(np.sqrt(cost / 3.0) / np.abs(amplitude)))
+    return DirectSound(delays_samples=tau - offsets, bandwidth=bandwidth, model_misfit=misfit)
 
 
 def estimate_speed_of_sound(direct_delays_samples: NDArray[np.float64], array: ArrayGeometry, fs: float) -> float:

@@ -30,12 +30,15 @@ from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall
 #: the array, inside the robot's body, and the direct sound's own sidelobes live there.
 MIN_ECHO_PATH_M = 0.6
 DEFAULT_MAX_PATH_M = 20.0
-#: Model error floor on every peak's timing (samples), added to the noise-limited spread.
-TIMING_FLOOR_SAMPLES = 0.02
+#: Least model error on every peak's timing (samples), added to the noise-limited spread;
+#: larger where the direct sound shows the pulse model misfits (a pulse not of sinc shape).
+TIMING_FLOOR_SAMPLES = 0.002
 #: A pulse fit whose residual energy exceeds MISFIT_SIGMAS^2 noise variances, and
-#: (MISFIT_FRACTION x amplitude)^2, was bent by an arrival it did not resolve.
+#: (amplitude x the larger of MISFIT_FRACTION and MISFIT_FACTOR times the direct sound's own
+#: misfit)^2, was bent by an arrival it did not resolve.
 MISFIT_SIGMAS = 6.0
-MISFIT_FRACTION = 0.01
+MISFIT_FRACTION = 1e-4
+MISFIT_FACTOR = 4.0
 BLENDED_CONFIDENCE = 0.3
 #: A wall whose point lies this far (m) behind a nearer observed wall is a higher-order phantom.
 BEHIND_TOLERANCE_M = 0.05
@@ -167,6 +170,9 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
     start = direct.delays_samples.max() + MIN_ECHO_PATH_M * samples_per_metre
     end = int(np.ceil(max_path_m * samples_per_metre)) + 3
     information = timing_information(direct.bandwidth)
+    # the pulse model's own error, as the direct sound shows it, floors every peak's timing
+    timing_floor = max(TIMING_FLOOR_SAMPLES, 2.0 * direct.model_misfit / np.sqrt(information))
+    misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
     delays, amplitudes, sigmas, blended = [], [], [], []
     for peaks in find_peaks_per_channel(h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth):
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
@@ -175,8 +181,8 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
         spread = noise / np.maximum(np.abs(peaks.amplitudes), 1e-300) / np.sqrt(information)
         delays.append(peaks.delays_samples)
         amplitudes.append(peaks.amplitudes)
-        sigmas.append(np.hypot(spread, TIMING_FLOOR_SAMPLES))
-        blended.append(peaks.fit_residuals > np.maximum(MISFIT_SIGMAS**2 * peaks.noise_sigma**2, (MISFIT_FRACTION * peaks.amplitudes) ** 2))
+        sigmas.append(np.hypot(spread, timing_floor))
+        blended.append(peaks.fit_residuals > np.maximum(MISFIT_SIGMAS**2 * peaks.noise_sigma**2, (misfit * peaks.amplitudes) ** 2))
     groups = group_consistent(delays, amplitudes, sigmas, array.microphones, samples_per_metre)
     if len(groups) == 0:
         return []

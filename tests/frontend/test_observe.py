@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from frontend import observe_walls
 from frontend.errors import AcousticSlamError
 from frontend.observe import DEFAULT_MAX_PATH_M
+from frontend.peaks import RELATIVE_FLOOR
 from sim import Pose, ShoeboxRoom, transducers
 
 from .conftest import FS, C, images_in_robot_frame, match, measured_rirs, true_walls
@@ -16,7 +17,9 @@ from .conftest import FS, C, images_in_robot_frame, match, measured_rirs, true_w
 
 def clean_case(seed: int):
     """A random shoebox room and pose (every transducer >= 0.5 m from every wall) whose
-    first-order echoes lie more than 2 samples from every other arrival at every microphone."""
+    first-order echoes lie more than 2 samples from every other arrival at every microphone,
+    and within a pulse width (4 samples) of none too weak to detect (below the detector's
+    floor, 1e-4 of the direct sound), which would bend the fit unseen."""
     rng = np.random.default_rng(seed)
     for _ in range(5000):
         room = ShoeboxRoom(rng.uniform(3.0, 12.0, 3))
@@ -29,7 +32,9 @@ def clean_case(seed: int):
         first = np.flatnonzero(response.images.orders == 1)
         gaps = np.abs(delays[:, first, None] - delays[:, None, :])
         gaps[:, np.arange(first.size), first] = np.inf
-        if np.all(gaps > 2.0):
+        amplitude = response.images.gains / response.images.distances_to(body.microphones)
+        faint = amplitude < RELATIVE_FLOOR * amplitude.max(axis=1, keepdims=True)
+        if np.all(gaps > 2.0) and not np.any((gaps < 4.0) & faint[:, None, :]):
             return room, pose, rirs, response
     raise AssertionError("no clean case found")
 
