@@ -120,9 +120,19 @@ def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | 
         The periodic impulse response (thesis eq. 2.6): h[k] summed over k + iN.
     """
     y, s = _check_period(recording, sequence, rir_samples)
-    n = s.size
-    correlation = np.fft.irfft(np.fft.rfft(y, axis=-1) * np.conj(np.fft.rfft(s))[None, :], n=n, axis=-1)
-    return _remove_floor(correlation)
+    return np.fft.irfft(np.fft.rfft(y, axis=-1) * _inverse_filter(s.tobytes()), n=s.size, axis=-1)
+
+
+@functools.lru_cache(maxsize=8)
+def _inverse_filter(sequence_bytes: bytes) -> NDArray[np.complex128]:
+    """Spectrum that turns one recorded period into the RIR: the correlation with the MLS,
+    conj(S) / (N + 1), with the floor removal of `_remove_floor` folded into the DC bin (adding
+    sum(z) / (N + 1) to every sample adds N Z[0] / (N + 1) there, which leaves H[0] = Z[0])."""
+    s = np.frombuffer(sequence_bytes, dtype=np.float64)
+    spectrum = np.conj(np.fft.rfft(s)) / (s.size + 1)
+    spectrum[0] *= s.size + 1
+    spectrum.setflags(write=False)
+    return spectrum
 
 
 @functools.lru_cache(maxsize=8)

@@ -32,7 +32,7 @@ MIN_ECHO_PATH_M = 0.6
 DEFAULT_MAX_PATH_M = 20.0
 #: Least model error on every peak's timing (samples), added to the noise-limited spread;
 #: larger where the direct sound shows the pulse model misfits (a pulse not of sinc shape).
-TIMING_FLOOR_SAMPLES = 0.002
+TIMING_FLOOR_SAMPLES = 0.005
 #: A pulse fit whose residual energy exceeds MISFIT_SIGMAS^2 noise variances, and
 #: (amplitude x the larger of MISFIT_FRACTION and MISFIT_FACTOR times the direct sound's own
 #: misfit)^2, was bent by an arrival it did not resolve.

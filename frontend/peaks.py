@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
-from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_pulses, refit_with, render_pulses
+from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_pulses, refit_with, refit_without, render_pulses
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
 #: the chance that one of 30 000 noise samples passes 6 sigma is about 3e-5.
@@ -37,6 +37,10 @@ SIDELOBE_SAMPLES = 8
 #: for them the fit's residual is searched again for arrivals hidden beside stronger ones.
 NO_SIDELOBES = 1e-3
 RESIDUAL_ROUNDS = 2
+#: A fit leaving more residual energy than HIDDEN_SIGMAS^2 noise variances and
+#: (HIDDEN_FRACTION x amplitude)^2 may hide an arrival beside it.
+HIDDEN_SIGMAS = 4.0
+HIDDEN_FRACTION = 1e-4
 
 
 class PeakMethod(enum.Enum):
@@ -91,10 +95,14 @@ def noise_sigma(samples: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def noise_floors(rirs: NDArray[np.float64], search_end: int) -> list[float]:
-    """Noise sigma of each row past `search_end`, or of the whole row when fewer than 1024
-    samples lie past it (a conservative over-estimate where echoes remain)."""
-    tail = rirs[:, search_end:] if rirs.shape[1] - search_end >= 1024 else rirs
-    return [float(v) for v in noise_sigma(tail)]
+    """Noise sigma of each row, measured on its last quarter past `search_end` (where a
+    measured RIR has decayed into the noise), or on the whole row when fewer than 1024 samples
+    lie past the search (a conservative over-estimate where echoes remain)."""
+    width = rirs.shape[1]
+    if width - search_end < 1024:
+        return [float(v) for v in noise_sigma(rirs)]
+    start = max(search_end, width - max((width - search_end) // 4, 1024))
+    return [float(v) for v in noise_sigma(rirs[:, start:])]
 
 
 def detection_threshold(noise: float, rir: NDArray[np.float64]) -> float:
@@ -238,9 +246,16 @@ def find_peaks_per_channel(
     flat = h.reshape(-1)
     initial = np.concatenate([offset + _three_point_delays(r, i) for offset, r, i in zip(offsets, h, indices)])
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
+    noise_of = np.repeat(noises, [i.size for i in indices])
     if sidelobes < NO_SIDELOBES:
         for _ in range(RESIDUAL_ROUNDS):
+            # only where a fit shows more residual than the noise leaves can an arrival hide
+            bent = cost > np.maximum(HIDDEN_SIGMAS**2 * noise_of**2, (HIDDEN_FRACTION * amplitude) ** 2)
+            if not np.any(bent):
+                break
             hidden = _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
+            near = np.abs(hidden[:, None] - tau[bent][None, :]).min(axis=1, initial=np.inf) <= 2 * HALF_WIDTH + 1
+            hidden = hidden[near]
             if hidden.size == 0:
                 break
             tau, amplitude, cost = refit_with(flat, tau, amplitude, cost, hidden, bandwidth)
@@ -248,7 +263,8 @@ def find_peaks_per_channel(
             row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
             strong = amplitude > np.asarray(levels)[row]
             if not np.all(strong):
-                tau, amplitude, cost = fit_pulses(flat, tau[strong], bandwidth)
+                tau, amplitude, cost = refit_without(flat, tau, amplitude, cost, strong, bandwidth)
+            noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     row_of = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     return [
         Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])

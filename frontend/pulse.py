@@ -65,17 +65,19 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
     apart. Every centre must lie at least HALF_WIDTH + 1 samples inside the RIR.
     """
     centre = np.rint(initial_tau).astype(np.int64)
-    tau, amplitude, cost = _fit_on_centres(rir, initial_tau, centre, bandwidth)
     doubtful = np.flatnonzero(np.abs(initial_tau - centre) > AMBIGUOUS_FRACTION)
-    if doubtful.size:
-        other = centre[doubtful] + np.where(initial_tau[doubtful] > centre[doubtful], 1, -1)
-        width = bandwidth[doubtful] if np.ndim(bandwidth) else bandwidth
-        tau2, amplitude2, cost2 = _fit_on_centres(rir, initial_tau[doubtful], other, width)
-        better = cost2 < cost[doubtful]
-        tau[doubtful[better]] = tau2[better]
-        amplitude[doubtful[better]] = amplitude2[better]
-        cost[doubtful[better]] = cost2[better]
-    return tau, amplitude, cost
+    other = centre[doubtful] + np.where(initial_tau[doubtful] > centre[doubtful], 1, -1)
+    if np.ndim(bandwidth):
+        bandwidth = np.concatenate([bandwidth, np.asarray(bandwidth)[doubtful]])
+    # both hypotheses of every doubtful pulse in one batch
+    tau, amplitude, cost = _fit_on_centres(
+        rir, np.concatenate([initial_tau, initial_tau[doubtful]]), np.concatenate([centre, other]), bandwidth
+    )
+    n = initial_tau.size
+    better = cost[n:] < cost[doubtful]
+    chosen = doubtful[better]
+    tau[chosen], amplitude[chosen], cost[chosen] = tau[n:][better], amplitude[n:][better], cost[n:][better]
+    return tau[:n], amplitude[:n], cost[:n]
 
 
 def _fit_clusters(rir, clusters, tau, amplitude, bandwidth):
@@ -164,6 +166,24 @@ def refit_with(
     all_cost = np.concatenate([cost, np.zeros(new_tau.size)])[order]
     all_tau[touched], all_amplitude[touched], all_cost[touched] = fit_pulses(rir, start[touched], bandwidth)
     return all_tau, all_amplitude, all_cost
+
+
+def refit_without(
+    rir: NDArray[np.float64],
+    tau: NDArray[np.float64],
+    amplitude: NDArray[np.float64],
+    cost: NDArray[np.float64],
+    keep: NDArray[np.bool_],
+    bandwidth: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Drop the pulses not in `keep` (sorted `tau`) from a fit: only the pulses that shared a
+    cluster with a dropped one are fitted again."""
+    label = np.concatenate([[0], np.cumsum(np.diff(tau) > 2 * HALF_WIDTH + 1)])
+    touched = np.isin(label, label[~keep])[keep]
+    tau, amplitude, cost = tau[keep], amplitude[keep], cost[keep]
+    if np.any(touched):
+        tau[touched], amplitude[touched], cost[touched] = fit_pulses(rir, tau[touched], bandwidth)
+    return tau, amplitude, cost
 
 
 def render_pulses(length: int, tau: NDArray[np.float64], amplitude: NDArray[np.float64], bandwidth: float) -> NDArray[np.float64]:
