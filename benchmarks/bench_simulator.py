@@ -12,9 +12,9 @@ import timeit
 
 import numpy as np
 import pyroomacoustics as pra
-from scipy.signal import max_len_seq
 
 from frontend.array import DEFAULT_ARRAY
+from frontend.mls import mls
 from sim import Pose, Pulse, ShoeboxRoom, periodic_recording, room_response, transducers
 
 REPEATS = 7
@@ -41,7 +41,7 @@ def main() -> None:
 
     ours_ms = best_ms(ours, 50)
     theirs_ms = best_ms(theirs, 10)
-    excitation = 2.0 * max_len_seq(15)[0] - 1.0
+    excitation = mls(15)
     rirs = ours().rirs
     recording_ms = best_ms(lambda: periodic_recording(excitation, rirs), 20)
 

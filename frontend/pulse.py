@@ -15,7 +15,7 @@ HALF_WIDTH = 2
 OFFSETS = np.arange(-HALF_WIDTH, HALF_WIDTH + 1)
 PETERSON_BANDWIDTH = 0.6
 BANDWIDTH_GRID = np.linspace(0.3, 1.0, 15)
-BANDWIDTH_ITERATIONS = 6
+BANDWIDTH_ITERATIONS = 4
 GAUSS_NEWTON_ITERATIONS = 3
 CLUSTER_ITERATIONS = 5
 MAX_STEP_SAMPLES = 0.3
@@ -220,7 +220,7 @@ def estimate_bandwidth(rirs: NDArray[np.float64], peak_indices: NDArray[np.int64
         normal = np.einsum("pik,pjk->pij", columns, columns) + 1e-12 * np.eye(2)
         step = np.linalg.solve(normal, np.einsum("pik,pk->pi", columns, residual)[..., None])[..., 0]
         tau = np.clip(tau + np.clip(step[:, 0], -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES), -0.5, 0.5)
-        bandwidth = np.clip(bandwidth + np.clip(step[:, 1], -0.1, 0.1), low, high)
+        bandwidth = np.clip(bandwidth + np.clip(step[:, 1], -0.2, 0.2), low, high)
     g, _ = sinc_and_slope(x0 - tau[:, None], bandwidth[:, None])
     weight = (np.sum(samples * g, axis=1) / np.sum(g * g, axis=1)) ** 2
     return float(np.sum(weight * bandwidth) / np.sum(weight))
