@@ -1,0 +1,54 @@
+"""Conversions between the frontend's observations, odometry and GTSAM's types."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+#: Floors on the odometry noise (perfect odometry still needs a proper Gaussian).
+MIN_TRANSLATION_SIGMA_M = 1e-4
+MIN_ROTATION_SIGMA_RAD = 1e-5
+#: How tightly the planar robot keeps z, roll and pitch.
+PLANAR_SIGMA = 1e-6
+
+
+def planar_pose(x: float, y: float, z: float, heading: float) -> gtsam.Pose3:
+    return gtsam.Pose3(gtsam.Rot3.Yaw(heading), np.array([x, y, z]))
+
+
+def relative_motion(forward_m: float, turn_rad: float) -> gtsam.Pose3:
+    """Turn in place by `turn_rad`, then drive `forward_m` along the new heading."""
+    return gtsam.Pose3(gtsam.Rot3.Yaw(turn_rad), np.array([forward_m * np.cos(turn_rad), forward_m * np.sin(turn_rad), 0.0]))
+
+
+def odometry_sigmas(forward_m: float, translation_fraction: float, heading_deg_per_m: float) -> NDArray[np.float64]:
+    """Pose3 tangent sigmas [roll, pitch, yaw, x, y, z] of one move under `--odometry-noise T,R`:
+    distance error T |d|, heading error R |d| degrees (half of which turns the direction of
+    travel, hence a lateral error |d| R / 2)."""
+    distance = abs(forward_m)
+    yaw = max(np.deg2rad(heading_deg_per_m) * distance, MIN_ROTATION_SIGMA_RAD)
+    along = max(translation_fraction * distance, MIN_TRANSLATION_SIGMA_M)
+    lateral = max(distance * np.deg2rad(heading_deg_per_m) * distance / 2.0, MIN_TRANSLATION_SIGMA_M)
+    return np.array([PLANAR_SIGMA, PLANAR_SIGMA, yaw, along, lateral, PLANAR_SIGMA])
+
+
+def plane_from_wall_point(wall_point: NDArray[np.float64]) -> gtsam.OrientedPlane3:
+    """The plane whose point nearest the frame's origin is `wall_point` (normal towards the
+    origin, so n . p + d = 0 with d = |wall_point|)."""
+    distance = float(np.linalg.norm(wall_point))
+    return gtsam.OrientedPlane3(gtsam.Unit3(-np.asarray(wall_point) / distance), distance)
+
+
+def plane_covariance(wall_point: NDArray[np.float64], covariance: NDArray[np.float64], step: float = 1e-6) -> NDArray[np.float64]:
+    """The wall-point covariance (m^2) carried into OrientedPlane3's local coordinates
+    (two normal-direction coordinates, then d), by a central-difference Jacobian."""
+    base = plane_from_wall_point(wall_point)
+    jacobian = np.empty((3, 3))
+    for axis in range(3):
+        delta = np.zeros(3)
+        delta[axis] = step
+        plus = base.localCoordinates(plane_from_wall_point(wall_point + delta))
+        minus = base.localCoordinates(plane_from_wall_point(wall_point - delta))
+        jacobian[:, axis] = (plus - minus) / (2 * step)
+    return jacobian @ covariance @ jacobian.T

@@ -1,0 +1,34 @@
+"""Conversions into GTSAM: motions, planes and their covariances, checked by hand."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from slam.geometry import plane_covariance, plane_from_wall_point, planar_pose, relative_motion
+
+
+def test_relative_motion_turns_then_drives():
+    start = planar_pose(1.5, 1.5, 5.0, 0.0)
+    end = start.compose(relative_motion(0.3, np.pi / 2))
+    np.testing.assert_allclose(end.translation(), [1.5, 1.8, 5.0], atol=1e-12)
+    assert end.rotation().yaw() == pytest.approx(np.pi / 2)
+
+
+def test_plane_from_wall_point_follows_the_design_convention():
+    """A wall 1.5 m to the robot's right (y = -1.5 in the robot frame): normal +y, d = 1.5."""
+    plane = plane_from_wall_point(np.array([0.0, -1.5, 0.0]))
+    np.testing.assert_allclose(plane.planeCoefficients(), [0.0, 1.0, 0.0, 1.5], atol=1e-12)
+    # the same wall seen from the world frame: robot at (1.5, 1.5) heading +x -> y = 0 wall
+    world = plane.transform(planar_pose(1.5, 1.5, 5.0, 0.0).inverse())
+    np.testing.assert_allclose(world.planeCoefficients(), [0.0, 1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_plane_covariance_by_monte_carlo():
+    rng = np.random.default_rng(1)
+    point = np.array([2.0, -1.0, 0.5])
+    covariance = np.diag([1e-4, 4e-4, 2.5e-5])
+    base = plane_from_wall_point(point)
+    samples = rng.multivariate_normal(point, covariance, 20000)
+    local = np.array([base.localCoordinates(plane_from_wall_point(p)) for p in samples])
+    predicted = plane_covariance(point, covariance)
+    assert np.linalg.norm(np.cov(local.T) - predicted) < 0.05 * np.linalg.norm(predicted)
