@@ -179,11 +179,12 @@ def group_consistent(
     chosen = np.array(chosen, dtype=np.int64)
     chosen = chosen[np.argsort(times[chosen].mean(axis=1))] if chosen.size else chosen
     result = Located(located.positions[chosen], located.covariances[chosen], located.chi2[chosen])
-    relocate = np.flatnonzero(np.any(merged[chosen], axis=1))
+    relocate = np.flatnonzero(np.sum(merged[chosen], axis=1) == 1)
     if relocate.size:
-        # A merged peak times two echoes at once: exact only if they coincide. Such a channel
-        # is given the spread of two unresolved pulses and the source found again, from the
-        # other channels where there are three of them.
+        # A merged peak times two echoes at once: exact only if they coincide. Where one
+        # channel holds such a peak it is given the spread of two unresolved pulses and the
+        # source found again from the other three. (Where several do, as for the floor and
+        # ceiling seen from half height, the echoes coincide by symmetry and are kept.)
         g = chosen[relocate]
         widened = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
         again = locate(times[g] / samples_per_metre, microphones, widened / samples_per_metre)

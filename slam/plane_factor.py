@@ -35,3 +35,19 @@ def plane_factor(
         return residual
 
     return gtsam.CustomFactor(noise, [pose_key, plane_key], error)
+
+
+def plane_prior(prior: gtsam.OrientedPlane3, noise: gtsam.noiseModel.Base, plane_key: int) -> gtsam.CustomFactor:
+    """A prior on an OrientedPlane3 landmark (GTSAM's Python API has none): error
+    plane.errorVector(prior), dimension 3."""
+
+    def error(factor: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+        plane = values.atOrientedPlane3(factor.keys()[0])
+        if jacobians is None:
+            return plane.errorVector(prior)
+        d_plane = np.zeros((3, 3), order="F")
+        residual = plane.errorVector(prior, d_plane, np.zeros((3, 3), order="F"))
+        jacobians[0] = d_plane
+        return residual
+
+    return gtsam.CustomFactor(noise, [plane_key], error)

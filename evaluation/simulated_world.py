@@ -1,0 +1,58 @@
+"""The simulator behind slam's World protocol: a robot in a shoebox room."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from frontend.array import ArrayGeometry
+from sim import MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, execute_move, record, room_response, transducers
+
+
+class SimulatedWorld:
+    """Records what the microphones would hear at the true pose and drives with noisy wheels.
+
+    `excitation=None` hands back the true RIRs (the ideal excitation)."""
+
+    def __init__(
+        self,
+        room: ShoeboxRoom,
+        start: Pose,
+        array: ArrayGeometry,
+        *,
+        excitation: NDArray[np.float64] | None,
+        snr_db: float | None,
+        odometry_noise: OdometryNoise,
+        rng: np.random.Generator,
+        image_order: int = 2,
+        pulse: Pulse = Pulse.PETERSON,
+    ):
+        self.room = room
+        self.array = array
+        self.truth: list[Pose] = [start]
+        self.collisions = 0
+        self._excitation = excitation
+        self._snr_db = snr_db
+        self._noise = odometry_noise
+        self._rng = rng
+        self._order = image_order
+        self._pulse = pulse
+
+    @property
+    def pose(self) -> Pose:
+        return self.truth[-1]
+
+    def measure(self) -> NDArray[np.float64]:
+        body = transducers(self.pose, self.array)
+        length = None if self._excitation is None else self._excitation.size
+        response = room_response(
+            self.room, body.source, body.microphones, fs=self.array.fs, c=self.array.c, n=self._order,
+            pulse=self._pulse, length=length,
+        )
+        return record(response.rirs, self._excitation, snr_db=self._snr_db, rng=self._rng)
+
+    def move(self, forward_m: float, turn_rad: float) -> tuple[float, float]:
+        outcome = execute_move(self.room, self.pose, MoveCommand(forward_m, turn_rad), self._noise, self._rng, self.array)
+        self.truth.append(outcome.pose)
+        self.collisions += int(outcome.collided)
+        return outcome.odometry.forward_m, outcome.odometry.turn_rad

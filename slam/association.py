@@ -1,0 +1,91 @@
+"""Data association of wall observations with plane landmarks.
+
+An observation joins the landmark with the smallest Mahalanobis distance inside a gate;
+otherwise it starts a tentative landmark, which becomes a wall once K consistent observations
+from different poses agree with it. A second-order image's plane turns and shifts as the robot
+moves, so it never collects K consistent observations and is dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+#: chi-square(3) at 99.9 %: the gate on an observation's Mahalanobis distance.
+GATE_CHI2 = 16.3
+#: Uncertainty added to every comparison for what the landmark and pose estimates lack.
+STATE_SIGMAS = np.array([0.01, 0.01, 0.02])  # two normal-direction coordinates (rad), d (m)
+CONFIRMATIONS = 3
+#: Observations of a tentative landmark must come from poses this far apart (m) or turned (rad).
+MIN_BASELINE_M = 0.1
+MIN_BASELINE_RAD = 0.05
+#: Tentative landmarks not seen for this many steps are dropped.
+TENTATIVE_STEPS = 40
+#: An echo whose image source lies this near (m) the second-order image of two known planes
+#: is that image, not a wall.
+EXPLAINED_M = 0.05
+
+
+def mirror(point: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np.float64]:
+    """`point` mirrored in the plane (nx, ny, nz, d), n unit."""
+    return point - 2.0 * (plane[:3] @ point + plane[3]) * plane[:3]
+
+
+def explained_as_second_order(
+    virtual_source: NDArray[np.float64], source: NDArray[np.float64], planes: list[NDArray[np.float64]]
+) -> bool:
+    """Whether the image source (world frame) is the loudspeaker mirrored in one known plane
+    and then in another: a second-order echo, whose bisector plane is a phantom."""
+    for i, first in enumerate(planes):
+        once = mirror(source, first)
+        for j, second in enumerate(planes):
+            if i != j and np.linalg.norm(mirror(once, second) - virtual_source) < EXPLAINED_M:
+                return True
+    return False
+
+
+def mahalanobis2(predicted: gtsam.OrientedPlane3, measured: gtsam.OrientedPlane3, covariance: NDArray[np.float64]) -> float:
+    """Squared Mahalanobis distance of the measured plane from the predicted one (pose frame).
+
+    Unit3's error vector vanishes for opposite normals as well as equal ones (the floor and
+    the ceiling), so planes whose normals differ by more than a right angle never match."""
+    if predicted.normal().point3() @ measured.normal().point3() <= 0.0:
+        return np.inf
+    error = predicted.errorVector(measured)
+    total = covariance + np.diag(STATE_SIGMAS**2)
+    return float(error @ np.linalg.solve(total, error))
+
+
+@dataclass
+class Sighting:
+    """One observation of a plane: which pose, the measured plane (pose frame), its covariance."""
+
+    pose_index: int
+    plane: gtsam.OrientedPlane3
+    covariance: NDArray[np.float64]
+
+
+@dataclass
+class Tentative:
+    """A plane seen too few times to be trusted: its world-frame estimate and its sightings."""
+
+    world_plane: gtsam.OrientedPlane3
+    sightings: list[Sighting] = field(default_factory=list)
+    last_step: int = 0
+
+
+def distinct_poses(sightings: list[Sighting], poses: dict[int, gtsam.Pose3]) -> int:
+    """How many sightings come from poses that differ from each other by the baseline."""
+    kept: list[gtsam.Pose3] = []
+    for sighting in sightings:
+        pose = poses[sighting.pose_index]
+        if all(
+            np.linalg.norm(pose.translation() - other.translation()) >= MIN_BASELINE_M
+            or abs(pose.rotation().between(other.rotation()).yaw()) >= MIN_BASELINE_RAD
+            for other in kept
+        ):
+            kept.append(pose)
+    return len(kept)

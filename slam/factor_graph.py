@@ -1,0 +1,154 @@
+"""The factor-graph backend: poses and wall planes estimated together by iSAM2 (GTSAM 4.3).
+
+A Pose3 per step with a prior on the first, odometry between factors whose noise follows
+`--odometry-noise`, an OrientedPlane3 landmark per confirmed wall (floor and ceiling too), and
+one robust (Huber) plane factor per accepted observation with the observation's covariance.
+iSAM2 gets only each step's new factors and values.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, X
+from numpy.typing import NDArray
+
+from frontend.array import DEFAULT_ARRAY
+from frontend.observe import WallObservation
+from slam.association import (
+    CONFIRMATIONS,
+    GATE_CHI2,
+    TENTATIVE_STEPS,
+    Sighting,
+    explained_as_second_order,
+    Tentative,
+    distinct_poses,
+    mahalanobis2,
+)
+from slam.geometry import odometry_sigmas, plane_covariance, plane_from_wall_point, planar_pose, relative_motion
+from slam.plane_factor import plane_factor, plane_prior
+
+HUBER_K = 1.345
+#: Observations the frontend is less sure of than this are not used.
+MIN_CONFIDENCE = 0.5
+PRIOR_SIGMAS = np.full(6, 1e-6)
+LANDMARK_PRIOR_SIGMAS = np.array([1.0, 1.0, 10.0])
+#: Least uncertainty of one observation (two normal coordinates in rad, d in m).
+COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
+
+
+class FactorGraphBackend:
+    """Online pose-and-plane estimation; call `update` once per step."""
+
+    name = "factor_graph"
+
+    def __init__(
+        self,
+        start: tuple[float, float, float, float],
+        odometry_noise: tuple[float, float] = (0.0, 0.0),
+        source: NDArray[np.float64] = DEFAULT_ARRAY.source,
+    ):
+        self._source = np.asarray(source, dtype=np.float64)
+        parameters = gtsam.ISAM2Params()
+        parameters.setRelinearizeThreshold(0.01)
+        self._isam = gtsam.ISAM2(parameters)
+        self._noise = odometry_noise
+        self._step = 0
+        self._poses: dict[int, gtsam.Pose3] = {0: planar_pose(*start)}
+        self._planes: dict[int, gtsam.OrientedPlane3] = {}
+        self._tentative: list[Tentative] = []
+        self.accepted: list[tuple[int, NDArray[np.float64]]] = []  # (pose index, wall point, robot frame)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose3(X(0), self._poses[0], gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
+        values = gtsam.Values()
+        values.insert(X(0), self._poses[0])
+        self._pending = (graph, values)
+
+    def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
+        graph, values = self._pending if self._pending else (gtsam.NonlinearFactorGraph(), gtsam.Values())
+        self._pending = None
+        if odometry is not None:
+            forward, turn = odometry
+            previous = self._step
+            self._step += 1
+            motion = relative_motion(forward, turn)
+            sigmas = odometry_sigmas(forward, *self._noise)
+            graph.add(gtsam.BetweenFactorPose3(X(previous), X(self._step), motion, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+            self._poses[self._step] = self._poses[previous].compose(motion)
+            values.insert(X(self._step), self._poses[self._step])
+        for observation in observations:
+            if observation.first_order_confidence >= MIN_CONFIDENCE:
+                self._associate(observation, graph, values)
+        self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
+        self._isam.update(graph, values)
+        estimate = self._isam.calculateEstimate()
+        self._poses[self._step] = estimate.atPose3(X(self._step))
+        for key in self._planes:
+            self._planes[key] = estimate.atOrientedPlane3(L(key))
+
+    def _associate(self, observation: WallObservation, graph, values) -> None:
+        pose = self._poses[self._step]
+        measured = plane_from_wall_point(observation.wall_point)
+        covariance = plane_covariance(observation.wall_point, observation.covariance) + np.diag(COVARIANCE_FLOOR**2)
+        best, best_d2 = None, GATE_CHI2
+        for key, plane in self._planes.items():
+            d2 = mahalanobis2(plane.transform(pose), measured, covariance)
+            if d2 < best_d2:
+                best, best_d2 = key, d2
+        if best is not None:
+            graph.add(self._factor(measured, covariance, self._step, best))
+            self.accepted.append((self._step, observation.wall_point))
+            return
+        planes = [p.planeCoefficients() for p in self._planes.values()]
+        planes += [t.world_plane.planeCoefficients() for t in self._tentative if len(t.sightings) >= 2]
+        if explained_as_second_order(pose.transformFrom(observation.virtual_source), pose.transformFrom(self._source), planes):
+            return
+        sighting = Sighting(self._step, measured, covariance)
+        for tentative in self._tentative:
+            if mahalanobis2(tentative.world_plane.transform(pose), measured, covariance) < GATE_CHI2:
+                tentative.sightings.append(sighting)
+                tentative.last_step = self._step
+                if distinct_poses(tentative.sightings, self._poses) >= CONFIRMATIONS:
+                    self._promote(tentative, graph, values)
+                return
+        world_plane = measured.transform(pose.inverse())
+        self._tentative.append(Tentative(world_plane, [sighting], self._step))
+
+    def _promote(self, tentative: Tentative, graph, values) -> None:
+        key = len(self._planes)
+        self._planes[key] = tentative.world_plane
+        values.insert(L(key), tentative.world_plane)
+        # a weak prior keeps a landmark determined even when the robust loss mutes its factors
+        graph.add(plane_prior(tentative.world_plane, gtsam.noiseModel.Diagonal.Sigmas(LANDMARK_PRIOR_SIGMAS), L(key)))
+        for sighting in tentative.sightings:
+            graph.add(self._factor(sighting.plane, sighting.covariance, sighting.pose_index, key))
+            self.accepted.append((sighting.pose_index, _wall_point(sighting.plane)))
+        self._tentative.remove(tentative)
+
+    @staticmethod
+    def _factor(measured: gtsam.OrientedPlane3, covariance, pose_index: int, key: int) -> gtsam.CustomFactor:
+        gaussian = gtsam.noiseModel.Gaussian.Covariance(covariance + np.eye(3) * 1e-12)
+        robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gaussian)
+        return plane_factor(measured.planeCoefficients(), robust, X(pose_index), L(key))
+
+    def poses(self) -> NDArray[np.float64]:
+        """Current estimate of every pose, (K, 4): x, y, z, heading."""
+        estimate = self._isam.calculateEstimate()
+        rows = []
+        for k in range(self._step + 1):
+            pose = estimate.atPose3(X(k))
+            rows.append([*pose.translation(), pose.rotation().yaw()])
+        return np.array(rows)
+
+    def walls(self) -> NDArray[np.float64]:
+        """Confirmed wall planes, world frame, rows (nx, ny, nz, d)."""
+        return np.array([plane.planeCoefficients() for plane in self._planes.values()]).reshape(-1, 4)
+
+    def current_pose(self) -> NDArray[np.float64]:
+        pose = self._poses[self._step]
+        return np.array([*pose.translation(), pose.rotation().yaw()])
+
+
+def _wall_point(plane: gtsam.OrientedPlane3) -> NDArray[np.float64]:
+    coefficients = plane.planeCoefficients()
+    return -coefficients[3] * coefficients[:3]

@@ -1,0 +1,79 @@
+"""The right-wall-follow planner (thesis section 3.3, appendix A.6) on the optimized map.
+
+It keeps the wall on its right at 1.5 m with a proportional gain Kp = 0.1, drives at most
+0.3 m a step, and turns left when the wall ahead is nearer than 1.5 m. It reads the walls
+from the backend's current map (vertical planes only), steers along the followed wall's
+direction and turns by the angle to the next wall, so rooms that are not rectangles work
+too. It never commands a move that would bring it within 0.5 m of a mapped wall; with no wall
+known it creeps forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    right_distance_m: float = 1.5
+    gain: float = 0.1
+    max_step_m: float = 0.3
+    turn_distance_m: float = 1.5
+    clearance_m: float = 0.5
+    creep_m: float = 0.1
+
+
+THESIS_TEXT = PlannerSettings()
+THESIS_APPENDIX = PlannerSettings(right_distance_m=1.0, max_step_m=0.2, turn_distance_m=1.0)
+#: A wall counts as "on the right" or "ahead" when its normal, seen from the robot, lies
+#: within this angle of pointing left (+y) or back (-x).
+SECTOR_RAD = np.deg2rad(45.0)
+VERTICAL_LIMIT = 0.3  # |n_z| of a wall, not the floor or ceiling
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+def plan(pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT) -> tuple[float, float]:
+    """The next move (forward_m, turn_rad) from `pose` (x, y, z, heading) given the mapped
+    walls (rows nx, ny, nz, d in the world frame, normals into the room)."""
+    heading = pose[3]
+    vertical = walls[np.abs(walls[:, 2]) < VERTICAL_LIMIT] if walls.size else np.zeros((0, 4))
+    if vertical.shape[0] == 0:
+        return _safe(pose, vertical, settings.creep_m, 0.0, settings)
+    normals = vertical[:, :2] / np.linalg.norm(vertical[:, :2], axis=1, keepdims=True)
+    distances = vertical[:, :3] @ pose[:3] + vertical[:, 3]
+    bearing = np.array([_wrap(np.arctan2(n[1], n[0]) - heading) for n in normals])  # normal in the robot frame
+    right = np.flatnonzero(np.abs(np.array([_wrap(b - np.pi / 2) for b in bearing])) < SECTOR_RAD)
+    ahead = np.flatnonzero(np.abs(np.array([_wrap(b - np.pi) for b in bearing])) < SECTOR_RAD)
+    if ahead.size and distances[ahead].min() < settings.turn_distance_m:
+        wall = ahead[np.argmin(distances[ahead])]
+        # turn left until the wall ahead lies on the right: heading along it, normal to the left
+        turn = _wrap(np.arctan2(normals[wall, 1], normals[wall, 0]) - np.pi / 2 - heading)
+        return _safe(pose, vertical, settings.max_step_m, turn, settings)
+    if right.size:
+        wall = right[np.argmin(distances[right])]
+        along = _wrap(np.arctan2(normals[wall, 1], normals[wall, 0]) - np.pi / 2 - heading)
+        lateral = -settings.gain * (distances[wall] - settings.right_distance_m)  # + is to the left
+        turn = _wrap(along + np.arctan2(lateral, settings.max_step_m))
+        return _safe(pose, vertical, settings.max_step_m, turn, settings)
+    return _safe(pose, vertical, settings.max_step_m, 0.0, settings)
+
+
+def _safe(pose, walls, forward: float, turn: float, settings: PlannerSettings) -> tuple[float, float]:
+    """Shorten `forward` so the robot stays `clearance_m` from every mapped wall."""
+    if walls.shape[0] == 0:
+        return forward, turn
+    heading = pose[3] + turn
+    direction = np.array([np.cos(heading), np.sin(heading)])
+    distance = walls[:, :3] @ pose[:3] + walls[:, 3]
+    closing = -(walls[:, :2] @ direction)  # metres nearer per metre driven
+    allowed = forward
+    for gap, rate in zip(distance - settings.clearance_m, closing):
+        if rate > 1e-9:
+            allowed = min(allowed, max(gap / rate, 0.0))
+    return float(allowed), float(turn)
