@@ -5,37 +5,97 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from frontend.errors import AcousticSlamError
 
 NOT_BUILT = {
-    "explore": "online exploration (slam/, issue 4)",
-    "record": "dataset recording (evaluation/)",
-    "evaluate": "offline evaluation (evaluation/)",
-    "reproduce": "the thesis tables (evaluation/)",
-    "sweep": "Dask sweeps (evaluation/)",
+    "record": "dataset recording (SOFA)",
+    "evaluate": "offline evaluation of a recorded dataset",
+    "reproduce": "the thesis tables side by side",
+    "sweep": "Dask sweeps",
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit status 2
+        print(f"acoustic-slam: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _floats(count: int):
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {count} comma-separated numbers, got {text!r}") from None
+        if len(values) != count:
+            raise argparse.ArgumentTypeError(f"expected {count} comma-separated numbers, got {text!r}")
+        return values
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="acoustic-slam",
-        description="A robot that maps a room by listening to its own echoes.",
-    )
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = _Parser(prog="acoustic-slam", description="A robot that maps a room by listening to its own echoes.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    explore = commands.add_parser("explore", help="online simulated exploration (no flags: the thesis scenario)")
+    explore.add_argument("--room", type=_floats(3), default=(10.0, 10.0, 10.0), metavar="L,W,H")
+    explore.add_argument("--start", type=_floats(3), default=(1.5, 1.5, 5.0), metavar="X,Y,Z")
+    explore.add_argument("--heading", type=float, default=0.0, metavar="DEG")
+    explore.add_argument("--steps", type=int, default=1000)
+    explore.add_argument("--excitation", choices=("mls", "ideal"), default="mls")
+    explore.add_argument("--mls-order", type=int, default=15)
+    explore.add_argument("--snr-db", type=float, default=None)
+    explore.add_argument("--odometry-noise", type=_floats(2), default=(0.0, 0.0), metavar="T,R")
+    explore.add_argument("--frontend", choices=("thesis", "default"), default="default")
+    explore.add_argument("--backend", choices=("factor-graph", "dead-reckoning", "all"), default="all")
+    explore.add_argument("--seed", type=int, default=0)
+    explore.add_argument("--out", type=Path, default=None)
     for name, what in NOT_BUILT.items():
         commands.add_parser(name, help=f"{what} [not built yet]")
     return parser
 
 
+def _explore(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from evaluation.explore import Scenario, default_out_dir, explore
+
+    scenario = Scenario(
+        room=args.room, start=args.start, heading_deg=args.heading, steps=args.steps, excitation=args.excitation,
+        mls_order=args.mls_order, snr_db=args.snr_db, odometry_noise=args.odometry_noise, frontend=args.frontend,
+        backend=args.backend, seed=args.seed,
+    )
+    out = args.out or default_out_dir()
+    with tqdm(total=scenario.steps, desc="exploring", unit="step", file=sys.stderr) as bar:
+        report = explore(scenario, out, progress=lambda step: bar.update(1))
+    print(_table(report))
+    print(f"wrote {out / 'report.json'}")
+    return 0
+
+
+def _table(report: dict) -> str:
+    rows = [("backend", "map RMS m", "ATE m", "wall offset m", "wall angle deg", "walls found", "false walls")]
+    for name, scores in report["backends"].items():
+        def fmt(value, digits=4):
+            return "-" if value is None else f"{value:.{digits}f}"
+        rows.append((name, fmt(scores["map_rms_m"]), fmt(scores["ate_rmse_m"]), fmt(scores["wall_offset_rmse_m"]),
+                     fmt(scores["wall_angle_rmse_deg"], 3), str(scores["walls_found"]), str(scores["false_walls"])))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)) for row in rows]
+    planner = report["planner"]
+    lines.append(f"planner: collisions {planner['collisions']}, min clearance {planner['min_clearance_m']:.2f} m, "
+                 f"perimeter coverage {planner['perimeter_coverage']:.2f}")
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
-        print(
-            f"acoustic-slam {args.command}: {NOT_BUILT[args.command]} is not built yet. "
-            "README.md says what exists so far."
-        )
+        if args.command == "explore":
+            return _explore(args)
+        print(f"acoustic-slam {args.command}: {NOT_BUILT[args.command]} is not built yet; README.md says what exists.")
         return 0
     except AcousticSlamError as exc:
         print(f"acoustic-slam: error: {exc}", file=sys.stderr)

@@ -1,0 +1,109 @@
+"""Scores of a run against the true room: map RMS, trajectory error, walls, planner safety."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+WALL_MATCH_DEG = 5.0
+WALL_MATCH_M = 0.1
+COVERAGE_SPACING_M = 0.1
+COVERAGE_RADIUS_M = 2.5
+MIN_POINTS_FOR_PLANE = 10
+
+
+def place_points(accepted: list[tuple[int, NDArray[np.float64]]], poses: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Wall points (robot frame) placed in the world with the poses (x, y, z, heading)."""
+    if not accepted:
+        return np.zeros((0, 3))
+    index = np.array([k for k, _ in accepted])
+    local = np.array([p for _, p in accepted])
+    heading = poses[index, 3]
+    c, s = np.cos(heading), np.sin(heading)
+    world = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], axis=1)
+    return world + poses[index, :3]
+
+
+def distance_to_nearest_plane(points: NDArray[np.float64], planes: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.min(np.abs(points @ planes[:, :3].T + planes[:, 3]), axis=1)
+
+
+def match_planes(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> list[dict]:
+    """Each estimated plane against the true ones: the nearest in angle, with its errors."""
+    rows = []
+    for plane in estimated:
+        normal = plane[:3] / np.linalg.norm(plane[:3])
+        angles = np.degrees(np.arccos(np.clip(true[:, :3] @ normal, -1.0, 1.0)))
+        index = int(np.argmin(angles))
+        offset_error = float(plane[3] / np.linalg.norm(plane[:3]) - true[index, 3])
+        matched = angles[index] <= WALL_MATCH_DEG and abs(offset_error) <= WALL_MATCH_M
+        rows.append({
+            "normal": normal.tolist(),
+            "offset_m": float(plane[3] / np.linalg.norm(plane[:3])),
+            "offset_error_m": offset_error,
+            "angle_error_deg": float(angles[index]),
+            "true_index": index if matched else None,
+        })
+    return rows
+
+
+def fit_planes_to_points(points: NDArray[np.float64], true: NDArray[np.float64]) -> NDArray[np.float64]:
+    """For a backend without plane landmarks: a least-squares plane through the points nearest
+    each true wall (the true walls only sort the points; the fit is the backend's own)."""
+    if points.shape[0] == 0:
+        return np.zeros((0, 4))
+    nearest = np.argmin(np.abs(points @ true[:, :3].T + true[:, 3]), axis=1)
+    planes = []
+    for wall in range(true.shape[0]):
+        group = points[nearest == wall]
+        if group.shape[0] < MIN_POINTS_FOR_PLANE:
+            continue
+        centre = group.mean(axis=0)
+        normal = np.linalg.svd(group - centre)[2][-1]
+        if normal @ true[wall, :3] < 0:
+            normal = -normal
+        planes.append([*normal, -normal @ centre])
+    return np.array(planes).reshape(-1, 4)
+
+
+def score_backend(
+    accepted, poses: NDArray[np.float64], planes: NDArray[np.float64], truth: NDArray[np.float64], true_planes: NDArray[np.float64]
+) -> dict:
+    points = place_points(accepted, poses)
+    distances = distance_to_nearest_plane(points, true_planes) if points.size else np.zeros(0)
+    estimated = planes if planes.shape[0] else fit_planes_to_points(points, true_planes)
+    walls = match_planes(estimated, true_planes)
+    matched = [w for w in walls if w["true_index"] is not None]
+    return {
+        "map_rms_m": float(np.sqrt(np.mean(distances**2))) if distances.size else None,
+        "reflector_points": int(points.shape[0]),
+        "ate_rmse_m": float(np.sqrt(np.mean(np.sum((poses[:, :3] - truth[:, :3]) ** 2, axis=1)))),
+        "wall_offset_rmse_m": float(np.sqrt(np.mean([w["offset_error_m"] ** 2 for w in matched]))) if matched else None,
+        "wall_angle_rmse_deg": float(np.sqrt(np.mean([w["angle_error_deg"] ** 2 for w in matched]))) if matched else None,
+        "walls_found": len({w["true_index"] for w in matched}),
+        "false_walls": len(walls) - len(matched),
+        "walls": walls,
+    }
+
+
+def perimeter_coverage(dimensions: NDArray[np.float64], trajectory_xy: NDArray[np.float64]) -> float:
+    """Fraction of points every 0.1 m along the walls at the robot's height that the true
+    trajectory passed within 2.5 m of."""
+    length, width = dimensions[:2]
+    points = []
+    for a, b in [((0, 0), (length, 0)), ((length, 0), (length, width)), ((length, width), (0, width)), ((0, width), (0, 0))]:
+        count = max(int(np.hypot(b[0] - a[0], b[1] - a[1]) / COVERAGE_SPACING_M), 1)
+        t = np.arange(count) / count
+        points.append(np.array(a) + t[:, None] * (np.array(b) - np.array(a)))
+    points = np.concatenate(points)
+    nearest = np.min(np.linalg.norm(points[:, None, :] - trajectory_xy[None, :, :], axis=2), axis=1)
+    return float(np.mean(nearest <= COVERAGE_RADIUS_M))
+
+
+def min_clearance(dimensions: NDArray[np.float64], trajectory_xy: NDArray[np.float64]) -> float:
+    """Smallest horizontal distance of the robot's origin from a wall along its true path."""
+    return float(np.min(np.concatenate([trajectory_xy, dimensions[:2] - trajectory_xy], axis=1)))
+
+
+def timing_summary(stages: dict[str, list[float]]) -> dict:
+    return {name: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))} for name, v in stages.items() if v}
