@@ -66,6 +66,8 @@ class Sighting:
     pose_index: int
     plane: gtsam.OrientedPlane3
     covariance: NDArray[np.float64]
+    virtual_source: NDArray[np.float64]  # world frame, where the echo's image source was
+    source: NDArray[np.float64]  # world frame, where the loudspeaker was
 
 
 @dataclass

@@ -99,20 +99,27 @@ class FactorGraphBackend:
             graph.add(self._factor(measured, covariance, self._step, best))
             self.accepted.append((self._step, observation.wall_point))
             return
-        planes = [p.planeCoefficients() for p in self._planes.values()]
-        planes += [t.world_plane.planeCoefficients() for t in self._tentative if len(t.sightings) >= 2]
-        if explained_as_second_order(pose.transformFrom(observation.virtual_source), pose.transformFrom(self._source), planes):
+        sighting = Sighting(self._step, measured, covariance, pose.transformFrom(observation.virtual_source), pose.transformFrom(self._source))
+        if self._explained(sighting):
             return
-        sighting = Sighting(self._step, measured, covariance)
         for tentative in self._tentative:
             if mahalanobis2(tentative.world_plane.transform(pose), measured, covariance) < GATE_CHI2:
                 tentative.sightings.append(sighting)
                 tentative.last_step = self._step
                 if distinct_poses(tentative.sightings, self._poses) >= CONFIRMATIONS:
-                    self._promote(tentative, graph, values)
+                    if any(self._explained(s, tentative) for s in tentative.sightings):
+                        self._tentative.remove(tentative)  # a phantom after all
+                    else:
+                        self._promote(tentative, graph, values)
                 return
         world_plane = measured.transform(pose.inverse())
         self._tentative.append(Tentative(world_plane, [sighting], self._step))
+
+    def _explained(self, sighting: Sighting, exclude: Tentative | None = None) -> bool:
+        """Whether known planes (confirmed, or tentative) explain the echo as second order."""
+        planes = [p.planeCoefficients() for p in self._planes.values()]
+        planes += [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
+        return explained_as_second_order(sighting.virtual_source, sighting.source, planes)
 
     def _promote(self, tentative: Tentative, graph, values) -> None:
         key = len(self._planes)

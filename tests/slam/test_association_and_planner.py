@@ -1,0 +1,63 @@
+"""Association (phantoms rejected, floor and ceiling told apart) and the planner's safety."""
+
+import numpy as np
+import pytest
+
+from frontend import mls
+from frontend.array import DEFAULT_ARRAY
+from evaluation.simulated_world import SimulatedWorld
+from sim import OdometryNoise, Pose, ShoeboxRoom
+from slam.association import explained_as_second_order, mahalanobis2, mirror
+from slam.factor_graph import FactorGraphBackend
+from slam.geometry import plane_from_wall_point
+from slam.loop import run_online
+from slam.planner import plan
+
+
+def test_opposite_planes_never_match():
+    """Unit3's error vanishes for opposite normals; the floor must not join the ceiling."""
+    floor_seen = plane_from_wall_point(np.array([0.0, 0.0, -5.0]))
+    ceiling_seen = plane_from_wall_point(np.array([0.0, 0.0, 5.0]))
+    assert np.linalg.norm(floor_seen.errorVector(ceiling_seen)) < 1e-9
+    assert mahalanobis2(floor_seen, ceiling_seen, np.eye(3) * 1e-4) == np.inf
+
+
+def test_a_corner_echo_is_explained_by_its_two_walls():
+    source = np.array([1.65, 1.5, 5.0])
+    west, south = np.array([1.0, 0, 0, 0]), np.array([0, 1.0, 0, 0])
+    corner_image = mirror(mirror(source, west), south)
+    assert explained_as_second_order(corner_image, source, [west, south])
+    assert not explained_as_second_order(mirror(source, west), source, [west, south])
+
+
+def test_exploration_maps_the_six_planes_and_no_phantom():
+    room = ShoeboxRoom([6.0, 5.0, 3.0])
+    start = Pose(1.5, 1.5, 1.2, 0.0)
+    sequence = mls(15)
+    world = SimulatedWorld(room, start, DEFAULT_ARRAY, excitation=sequence, snr_db=None,
+                           odometry_noise=OdometryNoise(), rng=np.random.default_rng(0))
+    backend = FactorGraphBackend((1.5, 1.5, 1.2, 0.0))
+    run_online(world, [backend], 60, array=DEFAULT_ARRAY, excitation=sequence)
+    walls = backend.walls()
+    assert walls.shape[0] == 6
+    for plane in room.planes:
+        best = np.max(walls[:, :3] @ plane[:3])
+        index = np.argmax(walls[:, :3] @ plane[:3])
+        assert best > np.cos(np.deg2rad(0.1))
+        assert walls[index, 3] == pytest.approx(plane[3], abs=2e-3)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_planner_never_collides_nor_comes_within_half_a_metre(seed):
+    """Random shoebox rooms (3 to 15 m sides), random start poses >= 1 m from the walls, 300
+    steps of the planner on the true walls (the map the backends converge to)."""
+    rng = np.random.default_rng(seed)
+    room = ShoeboxRoom(rng.uniform(3.0, 15.0, 3))
+    start = Pose(*rng.uniform(1.0, room.dimensions - 1.0), rng.uniform(-np.pi, np.pi))
+    world = SimulatedWorld(room, start, DEFAULT_ARRAY, excitation=None, snr_db=None,
+                           odometry_noise=OdometryNoise(), rng=rng)
+    for _ in range(300):
+        pose = world.pose
+        world.move(*plan(np.array([pose.x, pose.y, pose.z, pose.heading]), room.planes))
+        assert min(world.pose.x, world.pose.y, *(room.dimensions[:2] - [world.pose.x, world.pose.y])) >= 0.5 - 1e-9
+    assert world.collisions == 0
