@@ -35,6 +35,7 @@ PRIOR_SIGMAS = np.full(6, 1e-6)
 LANDMARK_PRIOR_SIGMAS = np.array([1.0, 1.0, 10.0])
 #: Least uncertainty of one observation (two normal coordinates in rad, d in m).
 COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
+PLANE_REFRESH_STEPS = 10
 
 
 class FactorGraphBackend:
@@ -81,10 +82,13 @@ class FactorGraphBackend:
                 self._associate(observation, graph, values)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
         self._isam.update(graph, values)
-        estimate = self._isam.calculateEstimate()
-        self._poses[self._step] = estimate.atPose3(X(self._step))
-        for key in self._planes:
-            self._planes[key] = estimate.atOrientedPlane3(L(key))
+        self._poses[self._step] = self._isam.calculateEstimatePose3(X(self._step))
+        if self._step % PLANE_REFRESH_STEPS == 0 or values.size() > 1:
+            # the whole estimate costs time linear in the run; the planes settle fast, so
+            # they are read back every few steps and whenever a new one joins
+            estimate = self._isam.calculateEstimate()
+            for key in self._planes:
+                self._planes[key] = estimate.atOrientedPlane3(L(key))
 
     def _associate(self, observation: WallObservation, graph, values) -> None:
         pose = self._poses[self._step]
