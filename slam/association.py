@@ -16,8 +16,8 @@ from numpy.typing import NDArray
 
 #: chi-square(3) at 99.9 %: the gate on an observation's Mahalanobis distance.
 GATE_CHI2 = 16.3
-#: Uncertainty added to every comparison for what the landmark and pose estimates lack.
-STATE_SIGMAS = np.array([0.01, 0.01, 0.02])  # two normal-direction coordinates (rad), d (m)
+#: Uncertainty added to every comparison for the landmark's own estimate.
+STATE_SIGMAS = np.array([0.005, 0.005, 0.01])  # two normal-direction coordinates (rad), d (m)
 CONFIRMATIONS = 3
 #: Observations of a tentative landmark must come from poses this far apart (m) or turned (rad).
 MIN_BASELINE_M = 0.1
@@ -47,15 +47,27 @@ def explained_as_second_order(
     return False
 
 
-def mahalanobis2(predicted: gtsam.OrientedPlane3, measured: gtsam.OrientedPlane3, covariance: NDArray[np.float64]) -> float:
-    """Squared Mahalanobis distance of the measured plane from the predicted one (pose frame).
+def mahalanobis2(
+    world_plane: gtsam.OrientedPlane3,
+    pose: gtsam.Pose3,
+    pose_covariance: NDArray[np.float64],
+    measured: gtsam.OrientedPlane3,
+    covariance: NDArray[np.float64],
+) -> float:
+    """Squared Mahalanobis distance of a plane measured at `pose` from a world-frame plane,
+    the pose's uncertainty (6 x 6, GTSAM's tangent order) carried into the prediction.
 
     Unit3's error vector vanishes for opposite normals as well as equal ones (the floor and
     the ceiling), so planes whose normals differ by more than a right angle never match."""
+    d_plane = np.zeros((3, 3), order="F")
+    d_pose = np.zeros((3, 6), order="F")
+    predicted = world_plane.transform(pose, d_plane, d_pose)
     if predicted.normal().point3() @ measured.normal().point3() <= 0.0:
         return np.inf
-    error = predicted.errorVector(measured)
-    total = covariance + np.diag(STATE_SIGMAS**2)
+    d_error = np.zeros((3, 3), order="F")
+    error = predicted.errorVector(measured, d_error, np.zeros((3, 3), order="F"))
+    jacobian = d_error @ d_pose
+    total = covariance + jacobian @ pose_covariance @ jacobian.T + np.diag(STATE_SIGMAS**2)
     return float(error @ np.linalg.solve(total, error))
 
 

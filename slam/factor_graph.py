@@ -64,6 +64,7 @@ class FactorGraphBackend:
         values = gtsam.Values()
         values.insert(X(0), self._poses[0])
         self._pending = (graph, values)
+        self._pose_covariance = np.diag(PRIOR_SIGMAS**2)
 
     def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
         graph, values = self._pending if self._pending else (gtsam.NonlinearFactorGraph(), gtsam.Values())
@@ -77,12 +78,14 @@ class FactorGraphBackend:
             graph.add(gtsam.BetweenFactorPose3(X(previous), X(self._step), motion, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
             self._poses[self._step] = self._poses[previous].compose(motion)
             values.insert(X(self._step), self._poses[self._step])
+            self._pose_covariance = self._pose_covariance + np.diag(sigmas**2)  # predicted, roughly
         for observation in observations:
             if observation.first_order_confidence >= MIN_CONFIDENCE:
                 self._associate(observation, graph, values)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
         self._isam.update(graph, values)
         self._poses[self._step] = self._isam.calculateEstimatePose3(X(self._step))
+        self._pose_covariance = self._isam.marginalCovariance(X(self._step))
         if self._step % PLANE_REFRESH_STEPS == 0 or values.size() > 1:
             # the whole estimate costs time linear in the run; the planes settle fast, so
             # they are read back every few steps and whenever a new one joins
@@ -96,7 +99,7 @@ class FactorGraphBackend:
         covariance = plane_covariance(observation.wall_point, observation.covariance) + np.diag(COVARIANCE_FLOOR**2)
         best, best_d2 = None, GATE_CHI2
         for key, plane in self._planes.items():
-            d2 = mahalanobis2(plane.transform(pose), measured, covariance)
+            d2 = mahalanobis2(plane, pose, self._pose_covariance, measured, covariance)
             if d2 < best_d2:
                 best, best_d2 = key, d2
         if best is not None:
@@ -107,7 +110,7 @@ class FactorGraphBackend:
         if self._explained(sighting):
             return
         for tentative in self._tentative:
-            if mahalanobis2(tentative.world_plane.transform(pose), measured, covariance) < GATE_CHI2:
+            if mahalanobis2(tentative.world_plane, pose, self._pose_covariance, measured, covariance) < GATE_CHI2:
                 tentative.sightings.append(sighting)
                 tentative.last_step = self._step
                 if distinct_poses(tentative.sightings, self._poses) >= CONFIRMATIONS:

@@ -1,5 +1,6 @@
 """Association (phantoms rejected, floor and ceiling told apart) and the planner's safety."""
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -19,7 +20,20 @@ def test_opposite_planes_never_match():
     floor_seen = plane_from_wall_point(np.array([0.0, 0.0, -5.0]))
     ceiling_seen = plane_from_wall_point(np.array([0.0, 0.0, 5.0]))
     assert np.linalg.norm(floor_seen.errorVector(ceiling_seen)) < 1e-9
-    assert mahalanobis2(floor_seen, ceiling_seen, np.eye(3) * 1e-4) == np.inf
+    origin, still = gtsam.Pose3(), np.eye(6) * 1e-8
+    assert mahalanobis2(floor_seen, origin, still, ceiling_seen, np.eye(3) * 1e-4) == np.inf
+    assert mahalanobis2(floor_seen, origin, still, floor_seen, np.eye(3) * 1e-4) == pytest.approx(0.0)
+
+
+def test_pose_uncertainty_widens_the_gate():
+    """A wall 3 m ahead seen 0.1 m nearer: far outside the gate for a sure pose, inside it
+    for a pose known to 0.1 m."""
+    wall = plane_from_wall_point(np.array([3.0, 0.0, 0.0]))
+    seen = plane_from_wall_point(np.array([2.9, 0.0, 0.0]))
+    measurement = np.diag([1e-6, 1e-6, 1e-6])
+    sure = mahalanobis2(wall, gtsam.Pose3(), np.eye(6) * 1e-10, seen, measurement)
+    unsure = mahalanobis2(wall, gtsam.Pose3(), np.diag([1e-4] * 3 + [1e-2] * 3), seen, measurement)
+    assert sure > 16.3 > unsure
 
 
 def test_a_corner_echo_is_explained_by_its_two_walls():
