@@ -110,6 +110,7 @@ def observe_walls(
     method: str | FrontendMethod = "default",
     estimate_c: bool = False,
     max_path_m: float = DEFAULT_MAX_PATH_M,
+    expected_planes: ArrayLike | None = None,
 ) -> list[WallObservation]:
     """Wall observations in the robot frame from one RIR per microphone.
 
@@ -127,6 +128,9 @@ def observe_walls(
         Measure c from the direct-sound delays (the loudspeaker-microphone distances are known).
     max_path_m : float
         Longest echo path searched in default mode (m).
+    expected_planes : (K, 4) array, optional
+        Walls the robot expects to see, robot frame (nx, ny, nz, d): their echoes are looked
+        for with a lower threshold where they should arrive (default mode).
 
     Returns
     -------
@@ -144,7 +148,7 @@ def observe_walls(
     h = _checked_rirs(rirs, array)
     if mode is FrontendMethod.THESIS:
         return _observe_thesis(h, fs, c, array)
-    return _observe_default(h, fs, c, array, estimate_c, max_path_m)
+    return _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes)
 
 
 def _observe_thesis(h, fs, c, array):
@@ -162,7 +166,7 @@ def _observe_thesis(h, fs, c, array):
     return observations
 
 
-def _observe_default(h, fs, c, array, estimate_c, max_path_m):
+def _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes):
     direct = measure_direct_sound(h, array, fs, c)
     if estimate_c:
         c = estimate_speed_of_sound(direct.delays_samples, array, fs)
@@ -174,7 +178,10 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
     timing_floor = max(TIMING_FLOOR_SAMPLES, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
     delays, amplitudes, sigmas, blended = [], [], [], []
-    for peaks in find_peaks_per_channel(h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth):
+    expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre)
+    for peaks in find_peaks_per_channel(
+        h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected
+    ):
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
         # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
         noise = np.maximum(peaks.noise_sigma, np.sqrt(peaks.fit_residuals / 3.0))
@@ -199,6 +206,17 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m):
         WallObservation(normals[g], float(offsets[g]), covariances[g], virtual[g], groups.delays_samples[g], float(confidence[g]))
         for g in order
     ]
+
+
+def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre: float) -> NDArray[np.float64]:
+    """Arrival (samples) at every microphone of the first-order echo of each plane, (M, K)."""
+    p = np.atleast_2d(np.asarray(planes, dtype=np.float64)).reshape(-1, 4)
+    if p.shape[0] == 0:
+        return np.zeros((array.n_microphones, 0))
+    normals = p[:, :3] / np.linalg.norm(p[:, :3], axis=1, keepdims=True)
+    offsets = p[:, 3] / np.linalg.norm(p[:, :3], axis=1)
+    images = array.source[None, :] - 2.0 * (normals @ array.source + offsets)[:, None] * normals
+    return np.linalg.norm(array.microphones[:, None, :] - images[None, :, :], axis=2) * samples_per_metre
 
 
 def _first_order_confidence(normals: NDArray[np.float64], offsets: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -36,6 +36,10 @@ SIDELOBE_SAMPLES = 8
 #: Pulses whose tails stay below this fraction of their peak count as free of sidelobes;
 #: for them the fit's residual is searched again for arrivals hidden beside stronger ones.
 NO_SIDELOBES = 1e-3
+#: Near an arrival the map predicts, peaks count from this many noise sigmas, within this
+#: many samples of the prediction.
+EXPECTED_SIGMAS = 3.0
+EXPECTED_WINDOW = 4
 RESIDUAL_ROUNDS = 2
 #: A fit leaving more residual energy than HIDDEN_SIGMAS^2 noise variances and
 #: (HIDDEN_FRACTION x amplitude)^2 may hide an arrival beside it.
@@ -85,13 +89,15 @@ NOISE_SAMPLES = 1024
 
 
 def noise_sigma(samples: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Robust standard deviation (1.4826 x median absolute value) along the last axis,
+    """Robust standard deviation (1.4826 x median absolute deviation) along the last axis,
     measured on about NOISE_SAMPLES evenly strided samples."""
     if samples.shape[-1] == 0:
         return np.zeros(samples.shape[:-1])
     strided = samples[..., :: max(1, samples.shape[-1] // NOISE_SAMPLES)]
-    # the deconvolved noise has zero mean, so the MAD is taken about zero
-    return 1.4826 * np.median(np.abs(strided), axis=-1)
+    # about the median: the exact MLS deconvolution keeps the noise's own mean, a constant
+    # offset as large as the noise per sample
+    centre = np.median(strided, axis=-1, keepdims=True)
+    return 1.4826 * np.median(np.abs(strided - centre), axis=-1)
 
 
 def noise_floors(rirs: NDArray[np.float64], search_end: int) -> list[float]:
@@ -215,11 +221,15 @@ def find_peaks_per_channel(
     threshold: float | None = None,
     bandwidth: float | None = None,
     sidelobes: float | None = None,
+    expected: NDArray[np.float64] | None = None,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
 
     `sidelobes` is the pulse's sidelobe level (see `sidelobe_level`); by default it is
-    measured, like the bandwidth, on each row's strongest peak.
+    measured, like the bandwidth, on each row's strongest peak. `expected` (M, K) are arrival
+    times (samples) where echoes are predicted: within EXPECTED_WINDOW samples of them the
+    threshold is lowered to EXPECTED_SIGMAS noise sigmas (a false alarm in so few samples is
+    rare, and one that is not matched in all four channels forms no group).
     """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):
@@ -232,6 +242,13 @@ def find_peaks_per_channel(
     noises = noise_floors(h, end)
     levels = [detection_threshold(noise, row) if threshold is None else float(threshold) for noise, row in zip(noises, h)]
     indices = [local_maxima(row, level, int(start), end, sidelobes) for row, level in zip(h, levels)]
+    lowest = list(levels)  # the least threshold a row's peaks may have passed
+    if expected is not None:
+        lowest = [min(level, expected_threshold(noise, row)) for noise, row, level in zip(noises, h, levels)]
+        indices = [
+            _with_expected(row, index, times, low, int(start), end, sidelobes)
+            for row, index, times, low in zip(h, indices, np.atleast_2d(expected), lowest)
+        ]
     if method is PeakMethod.BASELINE:
         return [Peaks(i.astype(np.float64), row[i], lv, ns) for i, row, lv, ns in zip(indices, h, levels, noises)]
     if method is PeakMethod.QUADRATIC:
@@ -261,7 +278,7 @@ def find_peaks_per_channel(
             tau, amplitude, cost = refit_with(flat, tau, amplitude, cost, hidden, bandwidth)
             # a component the joint fit left below the threshold (or negative) was not an arrival
             row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
-            strong = amplitude > np.asarray(levels)[row]
+            strong = amplitude > np.asarray(lowest)[row]
             if not np.all(strong):
                 tau, amplitude, cost = refit_without(flat, tau, amplitude, cost, strong, bandwidth)
             noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
@@ -270,6 +287,22 @@ def find_peaks_per_channel(
         Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])
         for r in range(n_rows)
     ]
+
+
+def expected_threshold(noise: float, rir: NDArray[np.float64]) -> float:
+    """The threshold near a predicted arrival: EXPECTED_SIGMAS noise sigmas (and at least
+    RELATIVE_FLOOR of the strongest sample)."""
+    return max(EXPECTED_SIGMAS * noise, RELATIVE_FLOOR * float(np.max(np.abs(rir))))
+
+
+def _with_expected(row, index, times, low, start, end, sidelobes):
+    """`index` joined by the local maxima above `low` near the expected arrival `times`."""
+    found = [index]
+    for time in times[np.isfinite(times)]:
+        lo, hi = max(int(np.floor(time)) - EXPECTED_WINDOW, start), min(int(np.ceil(time)) + EXPECTED_WINDOW + 1, end)
+        if hi > lo:
+            found.append(local_maxima(row, low, lo, hi, sidelobes))
+    return np.unique(np.concatenate(found))
 
 
 def _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, start, end):

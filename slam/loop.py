@@ -54,6 +54,19 @@ class StepTimings:
     step: list[float] = field(default_factory=list)
 
 
+def _expected_planes(backend: Backend) -> NDArray[np.float64] | None:
+    """The backend's walls seen from its current pose (robot frame), for the ears to listen for."""
+    walls = backend.walls()
+    if walls.shape[0] == 0:
+        return None
+    x, y, z, heading = backend.current_pose()
+    c, s = np.cos(heading), np.sin(heading)
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    normals = walls[:, :3] @ rotation  # R^T n, row-wise
+    offsets = walls[:, :3] @ np.array([x, y, z]) + walls[:, 3]
+    return np.column_stack([normals, offsets])
+
+
 def run_online(
     world: World,
     backends: Sequence[Backend],
@@ -75,7 +88,10 @@ def run_online(
         recording = world.measure()
         measured = time.perf_counter()
         rirs = recording if excitation is None else deconvolve(recording, excitation)
-        observations = observe_walls(rirs, array.fs, array=array, c=array.c, method=frontend_method)
+        expected = _expected_planes(backends[0]) if frontend_method == "default" else None
+        observations = observe_walls(
+            rirs, array.fs, array=array, c=array.c, method=frontend_method, expected_planes=expected
+        )
         observed = time.perf_counter()
         for backend in backends:
             backend.update(odometry, observations)
