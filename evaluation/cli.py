@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     explore.add_argument("--snr-db", type=float, default=None)
     explore.add_argument("--odometry-noise", type=_floats(2), default=(0.0, 0.0), metavar="T,R")
     explore.add_argument("--frontend", choices=("thesis", "default"), default="default")
-    explore.add_argument("--backend", choices=("factor-graph", "dead-reckoning", "all"), default="all")
+    explore.add_argument("--backend", choices=("factor-graph", "ekf", "dead-reckoning", "all"), default="all")
     explore.add_argument("--seed", type=int, default=0)
     explore.add_argument("--out", type=Path, default=None)
     for name, what in NOT_BUILT.items():

@@ -18,12 +18,13 @@ from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from sim import OdometryNoise, Pose, ShoeboxRoom
 from slam.dead_reckoning import DeadReckoningBackend
+from slam.ekf import EkfBackend
 from slam.factor_graph import FactorGraphBackend
 from slam.loop import run_online
 from slam.planner import PlannerSettings
 
 REPORT_SCHEMA = 1
-BACKENDS = ("factor-graph", "dead-reckoning")
+BACKENDS = ("factor-graph", "ekf", "dead-reckoning")
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,8 @@ def run_exploration(scenario: Scenario, progress=None) -> tuple[dict, dict]:
     backends = []
     if scenario.backend in ("all", "factor-graph"):
         backends.append(FactorGraphBackend(start_tuple, scenario.odometry_noise))
+    if scenario.backend in ("all", "ekf"):
+        backends.append(EkfBackend(start_tuple, scenario.odometry_noise))
     if scenario.backend in ("all", "dead-reckoning"):
         backends.append(DeadReckoningBackend(start_tuple))
     _, timings = run_online(

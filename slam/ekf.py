@@ -1,0 +1,186 @@
+"""EKF-SLAM baseline on filterpy's ExtendedKalmanFilter: planar pose and vertical walls.
+
+State: robot x, y, heading, then (alpha, d) per wall, the wall being cos(alpha) x +
+sin(alpha) y + d = 0 with its normal into the room. The floor and ceiling are not in the
+state (the robot keeps its height). A wall is added once CONFIRMATIONS consistent sightings
+from different poses agree on it, as in the factor graph.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from numpy.typing import NDArray
+
+from frontend.observe import WallObservation
+from slam.association import CONFIRMATIONS, GATE_CHI2, MIN_BASELINE_M
+
+VERTICAL_LIMIT = 0.3
+MIN_CONFIDENCE = 0.5
+MEASUREMENT_FLOOR = np.array([1e-3, 1e-3])  # rad, m
+TENTATIVE_GATE = np.array([0.05, 0.1])  # rad, m: sightings of one new wall agree this well
+
+
+def _wrap(angle):
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def measurement(observation: WallObservation) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(alpha_r, d_r) of a wall in the robot frame and its 2 x 2 covariance, by a
+    central-difference Jacobian of the wall point (its covariance is the frontend's)."""
+
+    def z_of(point):
+        return np.array([np.arctan2(-point[1], -point[0]), np.hypot(point[0], point[1])])
+
+    point = observation.wall_point
+    jacobian = np.empty((2, 3))
+    for axis in range(3):
+        delta = np.zeros(3)
+        delta[axis] = 1e-6
+        difference = z_of(point + delta) - z_of(point - delta)
+        difference[0] = _wrap(difference[0])
+        jacobian[:, axis] = difference / 2e-6
+    return z_of(point), jacobian @ observation.covariance @ jacobian.T + np.diag(MEASUREMENT_FLOOR**2)
+
+
+class _PlanarEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the nonlinear motion: turn, then drive along the new heading."""
+
+    def predict_x(self, u=0):
+        forward, turn = u
+        heading = self.x[2, 0] + turn
+        self.x[0, 0] += forward * np.cos(heading)
+        self.x[1, 0] += forward * np.sin(heading)
+        self.x[2, 0] = _wrap(heading)
+
+
+class EkfBackend:
+    name = "ekf"
+
+    def __init__(self, start: tuple[float, float, float, float], odometry_noise: tuple[float, float] = (0.0, 0.0)):
+        self._z = start[2]
+        self._noise = odometry_noise
+        self._filter = _PlanarEKF(dim_x=3, dim_z=2)
+        self._filter.x = np.array([[start[0]], [start[1]], [start[3]]])
+        self._filter.P = np.eye(3) * 1e-12
+        self._poses = [self._pose()]
+        self._tentative: list[list[tuple[int, NDArray[np.float64], NDArray[np.float64]]]] = []
+        self.accepted: list[tuple[int, NDArray[np.float64]]] = []
+
+    def _pose(self) -> NDArray[np.float64]:
+        x = self._filter.x[:, 0]
+        return np.array([x[0], x[1], self._z, x[2]])
+
+    @property
+    def _walls(self) -> int:
+        return (self._filter.dim_x - 3) // 2
+
+    def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
+        if odometry is not None:
+            self._predict(*odometry)
+        step = len(self._poses) - 1 + (odometry is not None)
+        for observation in observations:
+            if observation.first_order_confidence < MIN_CONFIDENCE or abs(observation.normal[2]) > VERTICAL_LIMIT:
+                continue
+            z, covariance = measurement(observation)
+            best, best_d2 = None, GATE_CHI2
+            for wall in range(self._walls):
+                d2 = self._mahalanobis2(wall, z, covariance)
+                if d2 < best_d2:
+                    best, best_d2 = wall, d2
+            if best is None:
+                self._add_sighting(step, z, covariance)
+                continue
+            self._update(best, z, covariance)
+            self.accepted.append((step, observation.wall_point))
+        if odometry is not None:
+            self._poses.append(self._pose())
+        else:
+            self._poses[-1] = self._pose()
+
+    def _predict(self, forward: float, turn: float) -> None:
+        translation_fraction, heading_deg_per_m = self._noise
+        heading = self._filter.x[2, 0] + turn
+        n = self._filter.dim_x
+        jacobian = np.eye(n)
+        jacobian[0, 2] = -forward * np.sin(heading)
+        jacobian[1, 2] = forward * np.cos(heading)
+        along = max(translation_fraction * abs(forward), 1e-4)
+        yaw = max(np.deg2rad(heading_deg_per_m) * abs(forward), 1e-5)
+        c, s = np.cos(heading), np.sin(heading)
+        noise = np.zeros((n, n))
+        noise[:2, :2] = along**2 * np.outer([c, s], [c, s]) + (forward * yaw / 2) ** 2 * np.outer([-s, c], [-s, c]) + np.eye(2) * 1e-10
+        noise[2, 2] = yaw**2
+        self._filter.F, self._filter.Q = jacobian, noise
+        self._filter.predict(u=(forward, turn))
+
+    def _h(self, wall: int):
+        def hx(x):
+            alpha, d = x[3 + 2 * wall, 0], x[4 + 2 * wall, 0]
+            return np.array([[_wrap(alpha - x[2, 0])], [np.cos(alpha) * x[0, 0] + np.sin(alpha) * x[1, 0] + d]])
+
+        def jacobian(x):
+            alpha = x[3 + 2 * wall, 0]
+            h = np.zeros((2, self._filter.dim_x))
+            h[0, 2], h[0, 3 + 2 * wall] = -1.0, 1.0
+            h[1, 0], h[1, 1] = np.cos(alpha), np.sin(alpha)
+            h[1, 3 + 2 * wall] = -np.sin(alpha) * x[0, 0] + np.cos(alpha) * x[1, 0]
+            h[1, 4 + 2 * wall] = 1.0
+            return h
+
+        return hx, jacobian
+
+    def _mahalanobis2(self, wall: int, z, covariance) -> float:
+        hx, jacobian = self._h(wall)
+        innovation = z[:, None] - hx(self._filter.x)
+        innovation[0, 0] = _wrap(innovation[0, 0])
+        h = jacobian(self._filter.x)
+        total = h @ self._filter.P @ h.T + covariance
+        return float((innovation.T @ np.linalg.solve(total, innovation)).item())
+
+    def _update(self, wall: int, z, covariance) -> None:
+        hx, jacobian = self._h(wall)
+
+        def residual(a, b):
+            difference = a - b
+            difference[0] = _wrap(difference[0])
+            return difference
+
+        self._filter.update(z[:, None], jacobian, hx, R=covariance, residual=residual)
+
+    def _add_sighting(self, step: int, z, covariance) -> None:
+        x, y, heading = self._filter.x[:3, 0]
+        alpha = _wrap(z[0] + heading)
+        world = np.array([alpha, z[1] - np.cos(alpha) * x - np.sin(alpha) * y])
+        position = np.array([x, y])
+        for sightings in self._tentative:
+            _, first, _ = sightings[0]
+            if abs(_wrap(first[0] - world[0])) < TENTATIVE_GATE[0] and abs(first[1] - world[1]) < TENTATIVE_GATE[1]:
+                sightings.append((step, world, position))
+                spread = {tuple(np.round(p / MIN_BASELINE_M)) for _, _, p in sightings}
+                if len(spread) >= CONFIRMATIONS:
+                    self._augment(np.mean([w for _, w, _ in sightings], axis=0), covariance)
+                    self._tentative.remove(sightings)
+                return
+        self._tentative.append([(step, world, position)])
+
+    def _augment(self, world: NDArray[np.float64], covariance) -> None:
+        f = self._filter
+        n = f.dim_x
+        x = np.vstack([f.x, world[:, None]])
+        p = np.zeros((n + 2, n + 2))
+        p[:n, :n] = f.P
+        p[n:, n:] = covariance + np.diag([1e-4, 1e-2])
+        f.x, f.P, f.dim_x = x, p, n + 2
+        f._I = np.eye(n + 2)
+        f.F, f.Q = np.eye(n + 2), np.zeros((n + 2, n + 2))
+
+    def poses(self) -> NDArray[np.float64]:
+        return np.array(self._poses)
+
+    def current_pose(self) -> NDArray[np.float64]:
+        return self._pose()
+
+    def walls(self) -> NDArray[np.float64]:
+        x = self._filter.x[3:, 0].reshape(-1, 2)
+        return np.column_stack([np.cos(x[:, 0]), np.sin(x[:, 0]), np.zeros(len(x)), x[:, 1]])
