@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.scoring import min_clearance, perimeter_coverage, score_backend, timing_summary
+from evaluation.figures import plot_map, plot_map_steps, write_ply
+from evaluation.scoring import min_clearance, perimeter_coverage, place_points, score_backend, timing_summary
 from evaluation.simulated_world import SimulatedWorld
 from frontend import mls
 from frontend.array import DEFAULT_ARRAY
@@ -93,11 +94,11 @@ def run_exploration(scenario: Scenario, progress=None) -> tuple[dict, dict]:
         },
         "timing_ms": timing_summary(asdict(timings)),
     }
-    arrays = {"truth": truth}
+    arrays = {"truth": truth, "dimensions": room.dimensions, "runs": {}}
     for backend in backends:
         poses = backend.poses()
         report["backends"][backend.name] = score_backend(backend.accepted, poses, backend.walls(), truth, true_planes)
-        arrays[backend.name] = poses
+        arrays["runs"][backend.name] = (backend.accepted, poses)
     return report, arrays
 
 
@@ -115,10 +116,16 @@ def explore(scenario: Scenario, out: Path, progress=None) -> dict:
     staging = Path(tempfile.mkdtemp(prefix=".explore-", dir=out.parent))
     try:
         (staging / "report.json").write_text(json.dumps(report, indent=2))
-        for name, poses in arrays.items():
+        write_tum(staging / "trajectory_truth.tum", arrays["truth"])
+        for name, (_, poses) in arrays["runs"].items():
             write_tum(staging / f"trajectory_{name}.tum", poses)
+        primary, (accepted, poses) = next(iter(arrays["runs"].items()))
+        plot_map(staging / "map.png", arrays["dimensions"], arrays["truth"], arrays["runs"])
+        plot_map_steps(staging / "map_steps.png", arrays["dimensions"], accepted, poses, primary)
+        write_ply(staging / "map.ply", place_points(accepted, poses))
         if out.exists():
             shutil.rmtree(out)
+        staging.chmod(0o755)
         staging.rename(out)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

@@ -25,8 +25,8 @@ MIN_BASELINE_RAD = 0.05
 #: Tentative landmarks not seen for this many steps are dropped.
 TENTATIVE_STEPS = 40
 #: An echo whose image source lies this near (m) the second-order image of two known planes
-#: is that image, not a wall.
-EXPLAINED_M = 0.05
+#: is that image, not a wall (more where the image source itself is less certain).
+EXPLAINED_M = 0.1
 
 
 def mirror(point: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -35,14 +35,17 @@ def mirror(point: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np
 
 
 def explained_as_second_order(
-    virtual_source: NDArray[np.float64], source: NDArray[np.float64], planes: list[NDArray[np.float64]]
+    virtual_source: NDArray[np.float64],
+    source: NDArray[np.float64],
+    planes: list[NDArray[np.float64]],
+    tolerance_m: float = EXPLAINED_M,
 ) -> bool:
     """Whether the image source (world frame) is the loudspeaker mirrored in one known plane
     and then in another: a second-order echo, whose bisector plane is a phantom."""
     for i, first in enumerate(planes):
         once = mirror(source, first)
         for j, second in enumerate(planes):
-            if i != j and np.linalg.norm(mirror(once, second) - virtual_source) < EXPLAINED_M:
+            if i != j and np.linalg.norm(mirror(once, second) - virtual_source) < tolerance_m:
                 return True
     return False
 
@@ -80,6 +83,7 @@ class Sighting:
     covariance: NDArray[np.float64]
     virtual_source: NDArray[np.float64]  # world frame, where the echo's image source was
     source: NDArray[np.float64]  # world frame, where the loudspeaker was
+    tolerance_m: float = EXPLAINED_M  # how near a known second-order image explains it
 
 
 @dataclass

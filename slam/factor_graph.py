@@ -17,6 +17,7 @@ from frontend.array import DEFAULT_ARRAY
 from frontend.observe import WallObservation
 from slam.association import (
     CONFIRMATIONS,
+    EXPLAINED_M,
     GATE_CHI2,
     TENTATIVE_STEPS,
     Sighting,
@@ -36,6 +37,8 @@ LANDMARK_PRIOR_SIGMAS = np.array([1.0, 1.0, 10.0])
 #: Least uncertainty of one observation (two normal coordinates in rad, d in m).
 COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
 PLANE_REFRESH_STEPS = 10
+#: A confirmed plane this many of whose echoes two other planes explain is a phantom.
+RETIRE_FRACTION = 0.5
 
 
 class FactorGraphBackend:
@@ -58,9 +61,13 @@ class FactorGraphBackend:
         self._poses: dict[int, gtsam.Pose3] = {0: planar_pose(*start)}
         self._planes: dict[int, gtsam.OrientedPlane3] = {}
         self._tentative: list[Tentative] = []
-        self.accepted: list[tuple[int, NDArray[np.float64]]] = []  # (pose index, wall point, robot frame)
+        self._sightings: dict[int, list[Sighting]] = {}  # landmark -> the echoes that built it
+        self._factor_indices: dict[int, list[int]] = {}  # landmark -> its factors in iSAM2
+        self._owners: list[int | None] = []  # landmark of each factor of the pending graph
+        self._next_key = 0
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose3(X(0), self._poses[0], gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
+        self._owners.append(None)
         values = gtsam.Values()
         values.insert(X(0), self._poses[0])
         self._pending = (graph, values)
@@ -76,6 +83,7 @@ class FactorGraphBackend:
             motion = relative_motion(forward, turn)
             sigmas = odometry_sigmas(forward, *self._noise)
             graph.add(gtsam.BetweenFactorPose3(X(previous), X(self._step), motion, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+            self._owners.append(None)
             self._poses[self._step] = self._poses[previous].compose(motion)
             values.insert(X(self._step), self._poses[self._step])
             self._pose_covariance = self._pose_covariance + np.diag(sigmas**2)  # predicted, roughly
@@ -83,7 +91,13 @@ class FactorGraphBackend:
             if observation.first_order_confidence >= MIN_CONFIDENCE:
                 self._associate(observation, graph, values)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
-        self._isam.update(graph, values)
+        result = self._isam.update(graph, values)
+        for owner, index in zip(self._owners, result.getNewFactorsIndices()):
+            if owner is not None:
+                self._factor_indices[owner].append(int(index))
+        self._owners = []
+        if self._step % PLANE_REFRESH_STEPS == 0:
+            self._retire_phantoms()
         self._poses[self._step] = self._isam.calculateEstimatePose3(X(self._step))
         self._pose_covariance = self._isam.marginalCovariance(X(self._step))
         if self._step % PLANE_REFRESH_STEPS == 0 or values.size() > 1:
@@ -97,16 +111,20 @@ class FactorGraphBackend:
         pose = self._poses[self._step]
         measured = plane_from_wall_point(observation.wall_point)
         covariance = plane_covariance(observation.wall_point, observation.covariance) + np.diag(COVARIANCE_FLOOR**2)
+        # the image source is twice as far out as the wall point, and as uncertain twice over
+        tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
+        sighting = Sighting(
+            self._step, measured, covariance, pose.transformFrom(observation.virtual_source),
+            pose.transformFrom(self._source), tolerance,
+        )
         best, best_d2 = None, GATE_CHI2
         for key, plane in self._planes.items():
             d2 = mahalanobis2(plane, pose, self._pose_covariance, measured, covariance)
             if d2 < best_d2:
                 best, best_d2 = key, d2
         if best is not None:
-            graph.add(self._factor(measured, covariance, self._step, best))
-            self.accepted.append((self._step, observation.wall_point))
+            self._add_sighting(graph, sighting, best)
             return
-        sighting = Sighting(self._step, measured, covariance, pose.transformFrom(observation.virtual_source), pose.transformFrom(self._source))
         if self._explained(sighting):
             return
         for tentative in self._tentative:
@@ -126,18 +144,44 @@ class FactorGraphBackend:
         """Whether known planes (confirmed, or tentative) explain the echo as second order."""
         planes = [p.planeCoefficients() for p in self._planes.values()]
         planes += [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
-        return explained_as_second_order(sighting.virtual_source, sighting.source, planes)
+        return explained_as_second_order(sighting.virtual_source, sighting.source, planes, sighting.tolerance_m)
 
     def _promote(self, tentative: Tentative, graph, values) -> None:
-        key = len(self._planes)
+        key = self._next_key
+        self._next_key += 1
         self._planes[key] = tentative.world_plane
         values.insert(L(key), tentative.world_plane)
         # a weak prior keeps a landmark determined even when the robust loss mutes its factors
         graph.add(plane_prior(tentative.world_plane, gtsam.noiseModel.Diagonal.Sigmas(LANDMARK_PRIOR_SIGMAS), L(key)))
+        self._owners.append(None)
+        self._sightings[key], self._factor_indices[key] = [], []
         for sighting in tentative.sightings:
-            graph.add(self._factor(sighting.plane, sighting.covariance, sighting.pose_index, key))
-            self.accepted.append((sighting.pose_index, _wall_point(sighting.plane)))
+            self._add_sighting(graph, sighting, key)
         self._tentative.remove(tentative)
+
+    def _add_sighting(self, graph, sighting: Sighting, key: int) -> None:
+        graph.add(self._factor(sighting.plane, sighting.covariance, sighting.pose_index, key))
+        self._owners.append(key)
+        self._sightings[key].append(sighting)
+
+    def _retire_phantoms(self) -> None:
+        """Drop a confirmed plane once most of its echoes turn out to be second-order images of
+        two other confirmed planes (seen before those planes were known): its factors are
+        removed from iSAM2 and the landmark keeps only its weak prior."""
+        for key in list(self._planes):
+            others = [p.planeCoefficients() for k, p in self._planes.items() if k != key]
+            sightings = self._sightings[key]
+            explained = sum(explained_as_second_order(s.virtual_source, s.source, others, s.tolerance_m) for s in sightings)
+            if explained >= RETIRE_FRACTION * len(sightings):
+                self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), self._factor_indices.pop(key))
+                del self._planes[key], self._sightings[key]
+
+    @property
+    def accepted(self) -> list[tuple[int, NDArray[np.float64]]]:
+        """Every observation that joined a confirmed wall: (pose index, wall point in the
+        robot frame), in order of the poses."""
+        entries = [(s.pose_index, _wall_point(s.plane)) for sightings in self._sightings.values() for s in sightings]
+        return sorted(entries, key=lambda entry: entry[0])
 
     @staticmethod
     def _factor(measured: gtsam.OrientedPlane3, covariance, pose_index: int, key: int) -> gtsam.CustomFactor:

@@ -1,0 +1,70 @@
+"""Pictures and files of a run: the map seen from above, the map as it grew, a PLY cloud."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no screen
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from evaluation.scoring import place_points  # noqa: E402
+
+COLOURS = {"factor_graph": "tab:blue", "ekf": "tab:green", "dead_reckoning": "tab:red"}
+#: The thesis's Figures 4.2-4.8 show the map after these many steps.
+THESIS_STEPS = (1, 10, 50, 150, 300, 500, 1000)
+
+
+def _room(axes, dimensions: NDArray[np.float64]) -> None:
+    length, width = dimensions[:2]
+    axes.plot([0, length, length, 0, 0], [0, 0, width, width, 0], color="black", linewidth=1.0, label="true walls")
+    axes.set_aspect("equal")
+    axes.set_xlim(-0.5, length + 0.5)
+    axes.set_ylim(-0.5, width + 0.5)
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("y (m)")
+
+
+def plot_map(path: Path, dimensions, truth, runs: dict[str, tuple[list, NDArray[np.float64]]]) -> None:
+    """Map points and trajectories of every backend over the true room, from above."""
+    figure, axes = plt.subplots(figsize=(6, 6))
+    _room(axes, dimensions)
+    axes.plot(truth[:, 0], truth[:, 1], color="black", linestyle="--", linewidth=0.8, label="true path")
+    for name, (accepted, poses) in runs.items():
+        points = place_points(accepted, poses)
+        vertical = np.abs(points[:, 2] - truth[0, 2]) < 1.0 if points.size else np.zeros(0, bool)
+        colour = COLOURS.get(name, "tab:gray")
+        axes.scatter(points[vertical, 0], points[vertical, 1], s=3, color=colour, label=f"{name} map")
+        axes.plot(poses[:, 0], poses[:, 1], color=colour, linewidth=0.8, alpha=0.7)
+    axes.legend(loc="center", fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=150)
+    plt.close(figure)
+
+
+def plot_map_steps(path: Path, dimensions, accepted: list, poses: NDArray[np.float64], name: str) -> None:
+    """The map after 1, 10, 50, 150, 300, 500 and 1000 steps (thesis Figures 4.2-4.8)."""
+    steps = [s for s in THESIS_STEPS if s <= poses.shape[0] - 1] or [poses.shape[0] - 1]
+    figure, grid = plt.subplots(1, len(steps), figsize=(3 * len(steps), 3.2))
+    for axes, step in zip(np.atleast_1d(grid), steps):
+        _room(axes, dimensions)
+        points = place_points([a for a in accepted if a[0] < step], poses)
+        if points.size:
+            axes.scatter(points[:, 0], points[:, 1], s=2, color=COLOURS.get(name, "tab:gray"))
+        axes.plot(poses[:step, 0], poses[:step, 1], color="black", linewidth=0.6)
+        axes.set_title(f"{step} step{'s' if step > 1 else ''}")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def write_ply(path: Path, points: NDArray[np.float64]) -> None:
+    """The map points as a PLY point cloud (open3d)."""
+    import open3d
+
+    cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64).reshape(-1, 3)))
+    if not open3d.io.write_point_cloud(str(path), cloud, write_ascii=True):
+        raise OSError(f"could not write {path}")

@@ -1,0 +1,90 @@
+"""`acoustic-slam explore` end to end on a small room: the report, the files, bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from evaluation.cli import main
+from evaluation.explore import Scenario, explore
+
+BACKEND_KEYS = {"map_rms_m", "reflector_points", "ate_rmse_m", "wall_offset_rmse_m", "wall_angle_rmse_deg",
+                "walls_found", "false_walls", "walls"}
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "small"
+    scenario = Scenario(room=(6.0, 5.0, 3.0), start=(1.5, 1.5, 1.2), steps=40, odometry_noise=(0.02, 2.0), seed=3)
+    return out, explore(scenario, out)
+
+
+def test_report_has_every_key_of_the_schema(small_run):
+    out, report = small_run
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk == json.loads(json.dumps(report))
+    assert {"scenario", "steps", "backends", "planner", "timing_ms"} <= set(on_disk)
+    assert set(on_disk["backends"]) == {"factor_graph", "ekf", "dead_reckoning"}
+    for scores in on_disk["backends"].values():
+        assert BACKEND_KEYS <= set(scores)
+    assert {"min_clearance_m", "collisions", "perimeter_coverage"} <= set(on_disk["planner"])
+    for stage in ("simulate", "frontend", "backend", "planner", "step"):
+        assert {"median", "p95"} <= set(on_disk["timing_ms"][stage])
+    assert on_disk["scenario"]["odometry_noise"] == [0.02, 2.0]
+
+
+def test_factor_graph_maps_the_small_room(small_run):
+    _, report = small_run
+    graph = report["backends"]["factor_graph"]
+    assert graph["walls_found"] == 6 and graph["false_walls"] == 0
+    assert graph["map_rms_m"] < 0.01
+    assert report["planner"]["collisions"] == 0
+
+
+def test_files_are_written_and_trajectories_are_tum(small_run):
+    out, _ = small_run
+    for name in ("map.png", "map_steps.png", "map.ply", "trajectory_truth.tum", "trajectory_factor_graph.tum"):
+        assert (out / name).stat().st_size > 0
+    rows = np.loadtxt(out / "trajectory_truth.tum")
+    assert rows.shape == (41, 8)
+    np.testing.assert_allclose(np.linalg.norm(rows[:, 4:], axis=1), 1.0)
+
+
+def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
+    scenario = Scenario(room=(6.0, 5.0, 3.0), start=(1.5, 1.5, 1.2), steps=8, odometry_noise=(0.02, 2.0), snr_db=30.0, seed=5)
+    first = explore(scenario, tmp_path / "a")
+    second = explore(scenario, tmp_path / "b")
+    for report in (first, second):
+        report.pop("timing_ms")
+    assert first == second
+    assert (tmp_path / "a" / "trajectory_ekf.tum").read_text() == (tmp_path / "b" / "trajectory_ekf.tum").read_text()
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--room", "5,0,3"], "room dimensions must be positive"),
+        (["--start", "11,1,1"], "outside the room"),
+        (["--room", "a,b"], "comma-separated"),
+        (["--steps", "0"], "--steps"),
+        (["--snr-db", "nan"], "SNR"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_status_2(tmp_path, arguments, message):
+    out = tmp_path / "never"
+    result = subprocess.run(
+        [sys.executable, "-m", "evaluation.cli", "explore", "--out", str(out), *arguments],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert result.returncode == 2
+    lines = [line for line in result.stderr.splitlines() if line.strip() and "exploring" not in line]
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
+    assert not out.exists()
+    assert not list(tmp_path.glob(".explore-*"))
+
+
+def test_unbuilt_commands_say_so(capsys):
+    assert main(["sweep"]) == 0
+    assert "not built yet" in capsys.readouterr().out
