@@ -12,15 +12,12 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import scipy.fft
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
 
 MIN_ORDER = 3
 MAX_ORDER = 18
-#: The four channels' transforms run on every core (scipy.fft's workers).
-FFT_WORKERS = -1
 
 #: Tap rows of the thesis's `mls_new` (1-based register stages that are XORed), by order.
 #: The seed's rows for orders 16, 17 and 18 have one entry more than the register has stages
@@ -123,8 +120,7 @@ def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | 
         The periodic impulse response (thesis eq. 2.6): h[k] summed over k + iN.
     """
     y, s = _check_period(recording, sequence, rir_samples)
-    spectrum = scipy.fft.rfft(y, axis=-1, workers=FFT_WORKERS) * _inverse_filter(s.tobytes())
-    return scipy.fft.irfft(spectrum, n=s.size, axis=-1, workers=FFT_WORKERS)
+    return np.fft.irfft(np.fft.rfft(y, axis=-1) * _inverse_filter(s.tobytes()), n=s.size, axis=-1)
 
 
 @functools.lru_cache(maxsize=8)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.fft
 from numpy.typing import ArrayLike, NDArray
 
 from sim.errors import SimulationError
@@ -39,8 +38,8 @@ def periodic_recording(excitation: ArrayLike, rirs: ArrayLike) -> NDArray[np.flo
             f"the excitation period ({period} samples) is shorter than the RIR ({last + 1} samples): "
             "the tail would time-alias onto the start; use a longer sequence"
         )
-    spectrum = scipy.fft.rfft(h[:, :period], n=period, axis=1, workers=-1) * scipy.fft.rfft(x)[None, :]
-    return scipy.fft.irfft(spectrum, n=period, axis=1, workers=-1)
+    spectrum = np.fft.rfft(h[:, :period], n=period, axis=1) * np.fft.rfft(x)[None, :]
+    return np.fft.irfft(spectrum, n=period, axis=1)
 
 
 def add_noise(

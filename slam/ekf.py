@@ -13,9 +13,9 @@ from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
 from frontend.observe import WallObservation
-from slam.association import CONFIRMATIONS, GATE_CHI2, MIN_BASELINE_M
+from slam.association import CONFIRMATIONS, EXPLAINED_M, GATE_CHI2, MIN_BASELINE_M, explained_as_second_order
 
-VERTICAL_LIMIT = 0.3
+VERTICAL_LIMIT = 0.05  # walls only: their normals lie within 3 degrees of horizontal
 MIN_CONFIDENCE = 0.5
 MEASUREMENT_FLOOR = np.array([1e-3, 1e-3])  # rad, m
 TENTATIVE_GATE = np.array([0.05, 0.1])  # rad, m: sightings of one new wall agree this well
@@ -89,7 +89,8 @@ class EkfBackend:
                 if d2 < best_d2:
                     best, best_d2 = wall, d2
             if best is None:
-                self._add_sighting(step, z, covariance)
+                if not self._explained(observation) and not self._duplicate(z):
+                    self._add_sighting(step, z, covariance)
                 continue
             self._update(best, z, covariance)
             self.accepted.append((step, observation.wall_point))
@@ -147,6 +148,28 @@ class EkfBackend:
             return difference
 
         self._filter.update(z[:, None], jacobian, hx, R=covariance, residual=residual)
+
+    def _world(self, point: NDArray[np.float64]) -> NDArray[np.float64]:
+        x, y, heading = self._filter.x[:3, 0]
+        c, s = np.cos(heading), np.sin(heading)
+        return np.array([x + c * point[0] - s * point[1], y + s * point[0] + c * point[1], self._z + point[2]])
+
+    def _explained(self, observation: WallObservation) -> bool:
+        """A second-order image of two walls in the state is not a new wall."""
+        planes = list(self.walls())
+        if len(planes) < 2:
+            return False
+        tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
+        source = self._world(np.array([0.15, 0.0, 0.0]))
+        return explained_as_second_order(self._world(observation.virtual_source), source, planes, tolerance)
+
+    def _duplicate(self, z) -> bool:
+        """Whether a wall in the state is already this near (it only missed the gate)."""
+        x, y, heading = self._filter.x[:3, 0]
+        alpha = _wrap(z[0] + heading)
+        d = z[1] - np.cos(alpha) * x - np.sin(alpha) * y
+        walls = self._filter.x[3:, 0].reshape(-1, 2)
+        return bool(np.any((np.abs(_wrap(walls[:, 0] - alpha)) < TENTATIVE_GATE[0]) & (np.abs(walls[:, 1] - d) < 2 * TENTATIVE_GATE[1])))
 
     def _add_sighting(self, step: int, z, covariance) -> None:
         x, y, heading = self._filter.x[:3, 0]

@@ -39,6 +39,8 @@ COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
 PLANE_REFRESH_STEPS = 10
 #: A confirmed plane this many of whose echoes two other planes explain is a phantom.
 RETIRE_FRACTION = 0.5
+#: How many of a plane's latest echoes that test looks at.
+RETIRE_SAMPLE = 20
 
 
 class FactorGraphBackend:
@@ -170,7 +172,7 @@ class FactorGraphBackend:
         removed from iSAM2 and the landmark keeps only its weak prior."""
         for key in list(self._planes):
             others = [p.planeCoefficients() for k, p in self._planes.items() if k != key]
-            sightings = self._sightings[key]
+            sightings = self._sightings[key][-RETIRE_SAMPLE:]
             explained = sum(explained_as_second_order(s.virtual_source, s.source, others, s.tolerance_m) for s in sightings)
             if explained >= RETIRE_FRACTION * len(sightings):
                 self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), self._factor_indices.pop(key))
