@@ -37,17 +37,39 @@ def mirror(point: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np
 def explained_as_second_order(
     virtual_source: NDArray[np.float64],
     source: NDArray[np.float64],
-    planes: list[NDArray[np.float64]],
+    planes: list[NDArray[np.float64]] | NDArray[np.float64],
     tolerance_m: float = EXPLAINED_M,
 ) -> bool:
     """Whether the image source (world frame) is the loudspeaker mirrored in one known plane
     and then in another: a second-order echo, whose bisector plane is a phantom."""
-    for i, first in enumerate(planes):
-        once = mirror(source, first)
-        for j, second in enumerate(planes):
-            if i != j and np.linalg.norm(mirror(once, second) - virtual_source) < tolerance_m:
-                return True
-    return False
+    p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
+    if p.shape[0] < 2:
+        return False
+    normals, offsets = p[:, :3], p[:, 3]
+    once = source[None, :] - 2.0 * (normals @ source + offsets)[:, None] * normals  # (P, 3)
+    side = np.einsum("ik,jk->ij", once, normals) + offsets[None, :]  # [i, j]: image i against plane j
+    twice = once[:, None, :] - 2.0 * side[:, :, None] * normals[None, :, :]  # (P, P, 3)
+    close = np.linalg.norm(twice - virtual_source, axis=2) < tolerance_m
+    np.fill_diagonal(close, False)
+    return bool(np.any(close))
+
+
+#: Planes this far apart in normal (cosine) or offset (m) are not compared further.
+PREFILTER_COSINE = np.cos(np.deg2rad(30.0))
+PREFILTER_OFFSET_M = 1.5
+
+
+def candidates(world_planes: NDArray[np.float64], pose: gtsam.Pose3, measured: gtsam.OrientedPlane3) -> NDArray[np.int64]:
+    """Indices of the world planes (rows nx, ny, nz, d) roughly like the measured one seen
+    from `pose`: a cheap screen before the Mahalanobis test."""
+    if world_planes.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    rotation, translation = pose.rotation().matrix(), pose.translation()
+    normals = world_planes[:, :3] @ rotation  # R^T n for each row
+    offsets = world_planes[:, :3] @ translation + world_planes[:, 3]
+    coefficients = measured.planeCoefficients()
+    near = (normals @ coefficients[:3] > PREFILTER_COSINE) & (np.abs(offsets - coefficients[3]) < PREFILTER_OFFSET_M)
+    return np.flatnonzero(near)
 
 
 def mahalanobis2(

@@ -21,6 +21,7 @@ from slam.association import (
     GATE_CHI2,
     TENTATIVE_STEPS,
     Sighting,
+    candidates,
     explained_as_second_order,
     Tentative,
     distinct_poses,
@@ -119,17 +120,20 @@ class FactorGraphBackend:
             self._step, measured, covariance, pose.transformFrom(observation.virtual_source),
             pose.transformFrom(self._source), tolerance,
         )
+        keys = list(self._planes)
         best, best_d2 = None, GATE_CHI2
-        for key, plane in self._planes.items():
-            d2 = mahalanobis2(plane, pose, self._pose_covariance, measured, covariance)
+        for index in candidates(self._plane_array(), pose, measured):
+            d2 = mahalanobis2(self._planes[keys[index]], pose, self._pose_covariance, measured, covariance)
             if d2 < best_d2:
-                best, best_d2 = key, d2
+                best, best_d2 = keys[index], d2
         if best is not None:
             self._add_sighting(graph, sighting, best)
             return
         if self._explained(sighting):
             return
-        for tentative in self._tentative:
+        tentative_planes = np.array([t.world_plane.planeCoefficients() for t in self._tentative]).reshape(-1, 4)
+        for index in candidates(tentative_planes, pose, measured):
+            tentative = self._tentative[index]
             if mahalanobis2(tentative.world_plane, pose, self._pose_covariance, measured, covariance) < GATE_CHI2:
                 tentative.sightings.append(sighting)
                 tentative.last_step = self._step
@@ -141,6 +145,9 @@ class FactorGraphBackend:
                 return
         world_plane = measured.transform(pose.inverse())
         self._tentative.append(Tentative(world_plane, [sighting], self._step))
+
+    def _plane_array(self) -> NDArray[np.float64]:
+        return np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
 
     def _explained(self, sighting: Sighting, exclude: Tentative | None = None) -> bool:
         """Whether known planes (confirmed, or tentative) explain the echo as second order."""
