@@ -114,8 +114,11 @@ class FactorGraphBackend:
         pose = self._poses[self._step]
         measured = plane_from_wall_point(observation.wall_point)
         covariance = plane_covariance(observation.wall_point, observation.covariance) + np.diag(COVARIANCE_FLOOR**2)
-        # the image source is twice as far out as the wall point, and as uncertain twice over
-        tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
+        # the image source is twice as far out as the wall point, and as uncertain twice over;
+        # in the world it also moves with the pose's uncertainty, the heading's times its range
+        spread = np.sqrt(np.diag(self._pose_covariance))
+        pose_spread = np.linalg.norm(observation.virtual_source) * spread[2] + np.hypot(spread[3], spread[4])
+        tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))) + 3.0 * pose_spread)
         sighting = Sighting(
             self._step, measured, covariance, pose.transformFrom(observation.virtual_source),
             pose.transformFrom(self._source), tolerance,
