@@ -1,4 +1,5 @@
-"""Factor-graph backend: update time per step as a run grows (100, 1000, 5000 steps).
+"""Factor-graph backend: update time per step as a run grows (100, 1000, 5000 steps),
+plain iSAM2 beside the fixed-lag smoother the backend uses by default.
 
 The robot explores the thesis room with noisy odometry (--odometry-noise 0.02,2) on the ideal
 excitation (the backend's cost does not depend on how the RIRs were measured); every backend
@@ -27,11 +28,12 @@ from slam.planner import plan
 MARKS = (100, 1000, 5000)
 
 
-def main(steps: int) -> None:
+def main(steps: int, lag_steps: int | None) -> None:
     room = ShoeboxRoom([10.0, 10.0, 10.0])
     world = SimulatedWorld(room, Pose(1.5, 1.5, 5.0, 0.0), DEFAULT_ARRAY, excitation=None, snr_db=None,
                            odometry_noise=OdometryNoise(0.02, 2.0), rng=np.random.default_rng(1))
-    backend = FactorGraphBackend((1.5, 1.5, 5.0, 0.0), (0.02, 2.0))
+    backend = FactorGraphBackend((1.5, 1.5, 5.0, 0.0), (0.02, 2.0), lag_steps=lag_steps)
+    print("plain iSAM2" if lag_steps is None else f"fixed-lag smoother, lag {lag_steps} steps, planes kept")
     update_ms = []
     odometry = None
     for _ in range(steps):
@@ -54,4 +56,6 @@ def main(steps: int) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 5000)
+    steps = int(sys.argv[1]) if len(sys.argv) > 1 else 5000
+    main(steps, None)
+    main(steps, 200)

@@ -38,6 +38,9 @@ LANDMARK_PRIOR_SIGMAS = np.array([1.0, 1.0, 10.0])
 #: Least uncertainty of one observation (two normal coordinates in rad, d in m).
 COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
 PLANE_REFRESH_STEPS = 10
+DEFAULT_LAG_STEPS = 200
+#: The current pose's marginal covariance is computed this often; between, it is predicted.
+COVARIANCE_REFRESH_STEPS = 5
 #: A confirmed plane this many of whose echoes two other planes explain is a phantom.
 RETIRE_FRACTION = 0.5
 #: How many of a plane's latest echoes that test looks at.
@@ -54,11 +57,16 @@ class FactorGraphBackend:
         start: tuple[float, float, float, float],
         odometry_noise: tuple[float, float] = (0.0, 0.0),
         source: NDArray[np.float64] = DEFAULT_ARRAY.source,
+        lag_steps: int | None = DEFAULT_LAG_STEPS,
     ):
         self._source = np.asarray(source, dtype=np.float64)
         parameters = gtsam.ISAM2Params()
         parameters.setRelinearizeThreshold(0.01)
-        self._isam = gtsam.ISAM2(parameters)
+        # Every pose sees the same few planes, so plain iSAM2's cost per step grows with the run.
+        # The fixed-lag smoother marginalises poses older than the lag and keeps the planes.
+        self._lag = lag_steps
+        self._smoother = None if lag_steps is None else gtsam.IncrementalFixedLagSmoother(float(lag_steps), parameters)
+        self._isam = gtsam.ISAM2(parameters) if lag_steps is None else None
         self._noise = odometry_noise
         self._step = 0
         self._poses: dict[int, gtsam.Pose3] = {0: planar_pose(*start)}
@@ -94,21 +102,21 @@ class FactorGraphBackend:
             if observation.first_order_confidence >= MIN_CONFIDENCE:
                 self._associate(observation, graph, values)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
-        result = self._isam.update(graph, values)
+        result = self._solve(graph, values)
         for owner, index in zip(self._owners, result.getNewFactorsIndices()):
             if owner is not None:
                 self._factor_indices[owner].append(int(index))
         self._owners = []
         if self._step % PLANE_REFRESH_STEPS == 0:
             self._retire_phantoms()
-        self._poses[self._step] = self._isam.calculateEstimatePose3(X(self._step))
-        self._pose_covariance = self._isam.marginalCovariance(X(self._step))
+        solver = self._isam if self._smoother is None else self._smoother
+        self._poses[self._step] = solver.calculateEstimatePose3(X(self._step))
+        if self._step % COVARIANCE_REFRESH_STEPS == 0 or values.size() > 1:
+            self._pose_covariance = solver.marginalCovariance(X(self._step))  # else as predicted
         if self._step % PLANE_REFRESH_STEPS == 0 or values.size() > 1:
             # the whole estimate costs time linear in the run; the planes settle fast, so
             # they are read back every few steps and whenever a new one joins
-            estimate = self._isam.calculateEstimate()
-            for key in self._planes:
-                self._planes[key] = estimate.atOrientedPlane3(L(key))
+            self._read_back()
 
     def _associate(self, observation: WallObservation, graph, values) -> None:
         pose = self._poses[self._step]
@@ -185,7 +193,7 @@ class FactorGraphBackend:
             sightings = self._sightings[key][-RETIRE_SAMPLE:]
             explained = sum(explained_as_second_order(s.virtual_source, s.source, others, s.tolerance_m) for s in sightings)
             if explained >= RETIRE_FRACTION * len(sightings):
-                self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), self._factor_indices.pop(key))
+                self._remove(self._factor_indices.pop(key))
                 del self._planes[key], self._sightings[key]
 
     @property
@@ -201,14 +209,40 @@ class FactorGraphBackend:
         robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gaussian)
         return plane_factor(measured.planeCoefficients(), robust, X(pose_index), L(key))
 
+    def _solve(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.ISAM2Result:
+        """One incremental update with the step's new factors and values only."""
+        if self._smoother is None:
+            return self._isam.update(graph, values)
+        # the planes are kept: each is stamped with the present step, so never falls behind
+        stamps = {X(self._step): float(self._step)} if values.exists(X(self._step)) else {}
+        stamps.update({L(key): float(self._step) for key in self._planes})
+        self._smoother.update(graph, values, stamps)
+        return self._smoother.getISAM2Result()
+
+    def _remove(self, indices: list[int]) -> None:
+        if self._smoother is None:
+            self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), indices)
+            return
+        present = self._smoother.getFactors()
+        alive = [i for i in indices if i < present.size() and present.exists(i)]  # not yet marginalised
+        stamps = {L(key): float(self._step) for key in self._planes}
+        self._smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), stamps, alive)
+
+    def _read_back(self) -> None:
+        """Planes, and the poses still being smoothed, from the whole current estimate."""
+        estimate = self._isam.calculateEstimate() if self._smoother is None else self._smoother.calculateEstimate()
+        for key in self._planes:
+            self._planes[key] = estimate.atOrientedPlane3(L(key))
+        first = 0 if self._smoother is None else max(0, self._step - self._lag)
+        for k in range(first, self._step + 1):
+            if estimate.exists(X(k)):
+                self._poses[k] = estimate.atPose3(X(k))
+
     def poses(self) -> NDArray[np.float64]:
-        """Current estimate of every pose, (K, 4): x, y, z, heading."""
-        estimate = self._isam.calculateEstimate()
-        rows = []
-        for k in range(self._step + 1):
-            pose = estimate.atPose3(X(k))
-            rows.append([*pose.translation(), pose.rotation().yaw()])
-        return np.array(rows)
+        """Latest estimate of every pose, (K, 4): x, y, z, heading (a pose the fixed-lag
+        smoother has marginalised keeps its estimate from when it left the window)."""
+        self._read_back()
+        return np.array([[*self._poses[k].translation(), self._poses[k].rotation().yaw()] for k in range(self._step + 1)])
 
     def walls(self) -> NDArray[np.float64]:
         """Confirmed wall planes, world frame, rows (nx, ny, nz, d)."""

@@ -40,15 +40,14 @@ def plane_from_wall_point(wall_point: NDArray[np.float64]) -> gtsam.OrientedPlan
     return gtsam.OrientedPlane3(gtsam.Unit3(-np.asarray(wall_point) / distance), distance)
 
 
-def plane_covariance(wall_point: NDArray[np.float64], covariance: NDArray[np.float64], step: float = 1e-6) -> NDArray[np.float64]:
-    """The wall-point covariance (m^2) carried into OrientedPlane3's local coordinates
-    (two normal-direction coordinates, then d), by a central-difference Jacobian."""
-    base = plane_from_wall_point(wall_point)
-    jacobian = np.empty((3, 3))
-    for axis in range(3):
-        delta = np.zeros(3)
-        delta[axis] = step
-        plus = base.localCoordinates(plane_from_wall_point(wall_point + delta))
-        minus = base.localCoordinates(plane_from_wall_point(wall_point - delta))
-        jacobian[:, axis] = (plus - minus) / (2 * step)
+def plane_covariance(wall_point: NDArray[np.float64], covariance: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The wall-point covariance (m^2) carried into OrientedPlane3's local coordinates (the
+    normal's two tangent coordinates in Unit3's basis B, then d).
+
+    With w the wall point, n = -w / |w| and d = |w|: dn = -(I - n n^T) dw / |w|, whose tangent
+    coordinates are B^T dn = -B^T dw / |w| (B^T n = 0), and dd = n_w^T dw with n_w = w / |w|."""
+    w = np.asarray(wall_point, dtype=np.float64)
+    distance = float(np.linalg.norm(w))
+    basis = gtsam.Unit3(-w / distance).basis()  # 3 x 2
+    jacobian = np.vstack([-basis.T / distance, w[None, :] / distance])
     return jacobian @ covariance @ jacobian.T

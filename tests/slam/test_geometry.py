@@ -32,3 +32,20 @@ def test_plane_covariance_by_monte_carlo():
     local = np.array([base.localCoordinates(plane_from_wall_point(p)) for p in samples])
     predicted = plane_covariance(point, covariance)
     assert np.linalg.norm(np.cov(local.T) - predicted) < 0.05 * np.linalg.norm(predicted)
+
+
+@pytest.mark.parametrize("point", [[2.0, -1.0, 0.5], [0.0, 0.0, -5.0], [-8.5, 0.1, 0.0]])
+def test_plane_covariance_matches_a_central_difference_jacobian(point):
+    """The closed-form Jacobian against numerical derivatives of localCoordinates."""
+    point = np.array(point)
+    base = plane_from_wall_point(point)
+    step = 1e-6
+    jacobian = np.empty((3, 3))
+    for axis in range(3):
+        delta = np.zeros(3)
+        delta[axis] = step
+        plus = base.localCoordinates(plane_from_wall_point(point + delta))
+        minus = base.localCoordinates(plane_from_wall_point(point - delta))
+        jacobian[:, axis] = (plus - minus) / (2 * step)
+    covariance = np.array([[1e-4, 2e-5, 0.0], [2e-5, 4e-4, 1e-5], [0.0, 1e-5, 2.5e-5]])
+    np.testing.assert_allclose(plane_covariance(point, covariance), jacobian @ covariance @ jacobian.T, rtol=1e-6, atol=1e-14)
