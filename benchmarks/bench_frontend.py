@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from frontend import deconvolve, deconvolve_hadamard, mls, observe_walls
+from frontend.observe import RESPONSE_SAMPLES
 from frontend.array import DEFAULT_ARRAY
 from sim import Pose, ShoeboxRoom, record, room_response, transducers
 
@@ -37,20 +38,24 @@ def main() -> None:
     body = transducers(Pose(1.5, 1.5, 5.0, 0.0))
     response = room_response(ShoeboxRoom([10.0, 10.0, 10.0]), body.source, body.microphones, fs=fs, c=DEFAULT_ARRAY.c)
     recording = record(response.rirs, sequence, snr_db=40.0, rng=np.random.default_rng(0))
-    rirs = deconvolve(recording, sequence)
+    # the online loop deconvolves the first RESPONSE_SAMPLES only, as observe_walls needs
+    rirs = deconvolve(recording, sequence, rir_samples=RESPONSE_SAMPLES)
 
     measurement_ms = 1e3 * sequence.size / fs
     observe_ms = median_ms(lambda: observe_walls(rirs, fs))
     fft_ms = median_ms(lambda: deconvolve(recording, sequence))
+    first_ms = median_ms(lambda: deconvolve(recording, sequence, rir_samples=RESPONSE_SAMPLES))
     hadamard_ms = median_ms(lambda: deconvolve_hadamard(recording, sequence))
     round_trip_ms = median_ms(lambda: np.fft.irfft(np.fft.rfft(recording, axis=1), n=sequence.size, axis=1))
 
     print(f"the acoustic measurement itself: {measurement_ms:.0f} ms (32767 samples at 44.1 kHz)")
     print(f"observe_walls, four RIRs: {observe_ms:.2f} ms median  (target <= 3 ms)")
-    print(f"MLS-15 deconvolution, four channels: FFT {fft_ms:.2f} ms, fast Hadamard {hadamard_ms:.2f} ms")
+    print(f"MLS-15 deconvolution, four channels, whole period: FFT {fft_ms:.2f} ms, fast Hadamard {hadamard_ms:.2f} ms")
+    print(f"  first {RESPONSE_SAMPLES} samples only (what the loop uses): {first_ms:.2f} ms")
     print(f"numpy rfft + irfft round trip, same four channels: {round_trip_ms:.2f} ms")
-    print(f"ratio deconvolution (FFT) / round trip: {fft_ms / round_trip_ms:.2f}  (target <= 1.5)")
-    print(f"deconvolution + observe_walls: {fft_ms + observe_ms:.2f} ms  (target <= 8 ms)")
+    print(f"ratio deconvolution (FFT, whole period) / round trip: {fft_ms / round_trip_ms:.2f}  (target <= 1.5)")
+    print(f"ratio deconvolution (first {RESPONSE_SAMPLES}) / round trip: {first_ms / round_trip_ms:.2f}")
+    print(f"deconvolution (first {RESPONSE_SAMPLES}) + observe_walls: {first_ms + observe_ms:.2f} ms  (target <= 8 ms)")
 
 
 if __name__ == "__main__":

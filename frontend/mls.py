@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import scipy.fft
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
@@ -81,7 +82,9 @@ def _check_period(
     s = np.asarray(sequence, dtype=np.float64)
     if s.ndim != 1 or s.size < 3:
         raise AcousticSlamError("the MLS must be one period: a 1-D sequence of at least 3 values")
-    if rir_samples is not None and rir_samples > s.size:
+    if rir_samples is not None and not 1 <= rir_samples <= s.size:
+        if rir_samples < 1:
+            raise AcousticSlamError(f"rir_samples must be at least 1, got {rir_samples}")
         raise AcousticSlamError(
             f"an MLS period of {s.size} samples cannot hold an RIR of {rir_samples} samples: "
             "the tail would time-alias onto the start (thesis eq. 2.6); use a higher MLS order"
@@ -112,15 +115,36 @@ def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | 
     sequence : (N,) array
         One period of the +-1 MLS that was played.
     rir_samples : int, optional
-        How long the room's response is expected to be; refused if longer than N.
+        Return only the response's first `rir_samples` samples (refused if more than N). They
+        are computed as a linear correlation at a fast FFT length (N = 2^m - 1 factors badly:
+        32767 = 7 * 31 * 151), which for rir_samples <= N / 4 costs about half the full one.
 
     Returns
     -------
-    (M, N) array
+    (M, N) or (M, rir_samples) array
         The periodic impulse response (thesis eq. 2.6): h[k] summed over k + iN.
     """
     y, s = _check_period(recording, sequence, rir_samples)
-    return np.fft.irfft(np.fft.rfft(y, axis=-1) * _inverse_filter(s.tobytes()), n=s.size, axis=-1)
+    if rir_samples is None or rir_samples == s.size:
+        return np.fft.irfft(np.fft.rfft(y, axis=-1) * _inverse_filter(s.tobytes()), n=s.size, axis=-1)
+    # z[k] = sum_n y[n] s[(n - k) mod N] for k < K is sum_n y[n] e[n + K - 1 - k] with e the
+    # sequence extended K - 1 samples back periodically; no wrap-around at FFT length >= N + K - 1.
+    length, extended_spectrum = _extended_filter(s.tobytes(), rir_samples)
+    correlation = np.fft.irfft(np.conj(np.fft.rfft(y, n=length, axis=-1)) * extended_spectrum, n=length, axis=-1)
+    z = correlation[:, rir_samples - 1 :: -1]
+    total = y.sum(axis=-1, keepdims=True) * s.sum()  # sum of z over all N lags
+    return (z + total) / (s.size + 1)
+
+
+@functools.lru_cache(maxsize=8)
+def _extended_filter(sequence_bytes: bytes, rir_samples: int) -> tuple[int, NDArray[np.complex128]]:
+    """FFT length and spectrum of the sequence extended `rir_samples - 1` samples back."""
+    s = np.frombuffer(sequence_bytes, dtype=np.float64)
+    extended = np.concatenate([s[s.size - (rir_samples - 1) :], s]) if rir_samples > 1 else s
+    length = scipy.fft.next_fast_len(s.size + rir_samples - 1, real=True)
+    spectrum = np.fft.rfft(extended, n=length)
+    spectrum.setflags(write=False)
+    return length, spectrum
 
 
 @functools.lru_cache(maxsize=8)
@@ -191,4 +215,4 @@ def deconvolve_hadamard(
     transformed = _fwht(scattered)
     lags = (-np.arange(n)) % n
     correlation = -transformed[:, u[lags]]
-    return _remove_floor(correlation)
+    return _remove_floor(correlation)[:, :rir_samples]

@@ -30,6 +30,9 @@ from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall
 #: the array, inside the robot's body, and the direct sound's own sidelobes live there.
 MIN_ECHO_PATH_M = 0.6
 DEFAULT_MAX_PATH_M = 20.0
+#: How much of an RIR `observe_walls` needs at 44.1 kHz (186 ms): every path up to the default
+#: maximum (20 m, 2572 samples) and a tail past it whose last quarter gives the noise floor.
+RESPONSE_SAMPLES = 8192
 #: Least model error on every peak's timing (samples), added to the noise-limited spread;
 #: larger where the direct sound shows the pulse model misfits (a pulse not of sinc shape).
 TIMING_FLOOR_SAMPLES = 0.005

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
+import scipy.fft
 from numpy.typing import ArrayLike, NDArray
 
 from sim.errors import SimulationError
@@ -14,7 +17,8 @@ def periodic_recording(excitation: ArrayLike, rirs: ArrayLike) -> NDArray[np.flo
 
     With the excitation repeating every N samples and the RIR shorter than N, one period of
     the recording after the first is the circular convolution of one period with the RIR
-    (thesis eq. 2.6 read the other way), computed with one FFT per channel.
+    (thesis eq. 2.6 read the other way). It is computed as the linear convolution at a fast
+    FFT length (N = 2^m - 1 factors badly) with the tail past N folded back onto the start.
 
     Parameters
     ----------
@@ -38,8 +42,21 @@ def periodic_recording(excitation: ArrayLike, rirs: ArrayLike) -> NDArray[np.flo
             f"the excitation period ({period} samples) is shorter than the RIR ({last + 1} samples): "
             "the tail would time-alias onto the start; use a longer sequence"
         )
-    spectrum = np.fft.rfft(h[:, :period], n=period, axis=1) * np.fft.rfft(x)[None, :]
-    return np.fft.irfft(spectrum, n=period, axis=1)
+    if last < 0:
+        return np.zeros((h.shape[0], period))
+    length = scipy.fft.next_fast_len(period + last, real=True)
+    spectrum = np.fft.rfft(h[:, : last + 1], n=length, axis=1) * _spectrum(x.tobytes(), length)[None, :]
+    linear = np.fft.irfft(spectrum, n=length, axis=1)
+    recording = linear[:, :period].copy()
+    recording[:, :last] += linear[:, period : period + last]
+    return recording
+
+
+@functools.lru_cache(maxsize=8)
+def _spectrum(signal_bytes: bytes, length: int) -> NDArray[np.complex128]:
+    spectrum = np.fft.rfft(np.frombuffer(signal_bytes, dtype=np.float64), n=length)
+    spectrum.setflags(write=False)
+    return spectrum
 
 
 def add_noise(

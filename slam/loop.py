@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from frontend import deconvolve, observe_walls
 from frontend.array import ArrayGeometry
-from frontend.observe import WallObservation
+from frontend.observe import RESPONSE_SAMPLES, WallObservation
 from slam.planner import PlannerSettings, plan
 
 
@@ -87,7 +87,10 @@ def run_online(
         began = time.perf_counter()
         recording = world.measure()
         measured = time.perf_counter()
-        rirs = recording if excitation is None else deconvolve(recording, excitation)
+        if excitation is None:
+            rirs = recording
+        else:
+            rirs = deconvolve(recording, excitation, rir_samples=min(RESPONSE_SAMPLES, excitation.size))
         expected = _expected_planes(backends[0]) if frontend_method == "default" else None
         observations = observe_walls(
             rirs, array.fs, array=array, c=array.c, method=frontend_method, expected_planes=expected

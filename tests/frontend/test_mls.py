@@ -53,6 +53,17 @@ def test_fft_and_hadamard_deconvolutions_agree_and_recover_the_rir(order):
     np.testing.assert_allclose(clean, rirs, rtol=0, atol=1e-10)
 
 
+
+@pytest.mark.parametrize("rir_samples", [1, 300, 8192, 32766])
+def test_the_first_samples_alone_equal_the_full_deconvolution(rir_samples):
+    rng = np.random.default_rng(rir_samples)
+    sequence = mls(15)
+    recording = rng.standard_normal((4, sequence.size))
+    full = deconvolve_hadamard(recording, sequence)
+    np.testing.assert_allclose(deconvolve(recording, sequence, rir_samples=rir_samples), full[:, :rir_samples], rtol=0, atol=1e-9)
+    assert deconvolve_hadamard(recording, sequence, rir_samples=rir_samples).shape == (4, rir_samples)
+
+
 def test_bad_inputs_are_refused():
     sequence = mls(6)
     with pytest.raises(AcousticSlamError, match="order"):
@@ -65,5 +76,7 @@ def test_bad_inputs_are_refused():
         deconvolve(np.full(sequence.size, np.nan), sequence)
     with pytest.raises(AcousticSlamError, match="time-alias"):
         deconvolve_hadamard(np.ones(sequence.size), sequence, rir_samples=sequence.size + 1)
+    with pytest.raises(AcousticSlamError, match="at least 1"):
+        deconvolve(np.ones(sequence.size), sequence, rir_samples=0)
     with pytest.raises(AcousticSlamError, match="2\\^m - 1"):
         deconvolve_hadamard(np.ones(10), np.ones(10))

@@ -50,9 +50,19 @@ def assert_no_invented_walls(observations, response, pose):
         assert np.min(np.linalg.norm(images - observation.virtual_source, axis=1)) < tolerance
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=12)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_every_first_order_wall_in_range_is_observed_exactly(seed):
+    assert_first_order_walls_observed_exactly(seed)
+
+
+@pytest.mark.xfail(strict=True, reason="known: a wall echo blended with a neighbour 2-4 samples away "
+                   "is found to 1e-8 m but turned by 0.052 degrees (limit 0.05); it is flagged blended")
+def test_known_case_of_a_blended_echo_turning_a_wall():
+    assert_first_order_walls_observed_exactly(751102762)
+
+
+def assert_first_order_walls_observed_exactly(seed):
     room, pose, rirs, response = clean_case(seed)
     observations = observe_walls(rirs, FS)
     normals, offsets = true_walls(room, pose)
