@@ -56,10 +56,21 @@ def test_every_first_order_wall_in_range_is_observed_exactly(seed):
     assert_first_order_walls_observed_exactly(seed)
 
 
-@pytest.mark.xfail(strict=True, reason="known: a wall echo blended with a neighbour 2-4 samples away "
-                   "is found to 1e-8 m but turned by 0.052 degrees (limit 0.05); it is flagged blended")
-def test_known_case_of_a_blended_echo_turning_a_wall():
-    assert_first_order_walls_observed_exactly(751102762)
+#: Cases that sweeps of random seeds found (3 failures in 1000 seeds, 0.3 %), kept as known
+#: defects: each must still fail, so a fix shows up here.
+KNOWN_FAILURES = {
+    751102762: "a wall echo blended with a neighbour 2-4 samples away: offset 1e-8 m, normal 0.052 deg off",
+    3298319671: "a wall echo blended with a neighbour: normal 0.29 deg off (flagged blended)",
+    3629566569: "peaks of different image sources grouped: a confident wall 3.4 m from any image source",
+    3754097134: "a first-order echo missed (wall at 3.89 m); its second-order image then looks first-order",
+}
+
+
+@pytest.mark.parametrize(
+    "seed", [pytest.param(seed, marks=pytest.mark.xfail(strict=True, reason=why)) for seed, why in KNOWN_FAILURES.items()]
+)
+def test_known_failures_still_fail(seed):
+    assert_first_order_walls_observed_exactly(seed)
 
 
 def assert_first_order_walls_observed_exactly(seed):
