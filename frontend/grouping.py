@@ -38,8 +38,10 @@ CHI2_GATE = 16.0
 MERGED_AMPLITUDE_RATIO = 1.6
 #: Timing spread (samples) given to a peak that holds two merged echoes.
 MERGED_SIGMA_SAMPLES = 0.3
-#: Largest ratio of amplitude x path between the channels of one group.
+#: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
+#: Noise widens that ratio by this many standard deviations of the log-amplitudes.
+AMPLITUDE_SIGMAS = 3.0
 
 
 def group_lockstep(
@@ -109,6 +111,7 @@ def group_consistent(
     microphones: NDArray[np.float64],
     samples_per_metre: float,
     chi2_gate: float = CHI2_GATE,
+    amplitude_sigmas: Sequence[NDArray[np.float64]] | None = None,
 ) -> Groups:
     """Groups of one peak per channel that a single point source explains.
 
@@ -124,6 +127,8 @@ def group_consistent(
         Robot frame (m).
     samples_per_metre : float
         fs / c.
+    amplitude_sigmas : M arrays, optional
+        Standard deviation of each peak's amplitude; noisy peaks may differ more in amplitude.
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
@@ -154,8 +159,12 @@ def group_consistent(
     # where two echoes of equal path arrive together the peak holds twice that.
     strength = amps * times
     merged = strength >= MERGED_AMPLITUDE_RATIO * strength.min(axis=1, keepdims=True)
-    single = strength / np.where(merged, 2.0, 1.0)
-    consistent = single.max(axis=1) <= AMPLITUDE_SPREAD * single.min(axis=1)
+    single = np.log(strength / np.where(merged, 2.0, 1.0))
+    allowed = np.full(single.shape[:1] + (n_channels, n_channels), np.log(AMPLITUDE_SPREAD))
+    if amplitude_sigmas is not None:
+        relative = np.stack([amplitude_sigmas[ch][index[:, ch]] for ch in range(n_channels)], axis=1) / np.maximum(amps, 1e-300)
+        allowed = allowed + AMPLITUDE_SIGMAS * np.hypot(relative[:, :, None], relative[:, None, :])
+    consistent = np.all(np.abs(single[:, :, None] - single[:, None, :]) <= allowed, axis=(1, 2))
     passed = np.flatnonzero((located.chi2 <= chi2_gate) & consistent)
     passed = passed[np.argsort(located.chi2[passed])].tolist()
     peaks_of = index.tolist()

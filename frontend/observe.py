@@ -180,7 +180,7 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes):
     # the pulse model's own error, as the direct sound shows it, floors every peak's timing
     timing_floor = max(TIMING_FLOOR_SAMPLES, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
-    delays, amplitudes, sigmas, blended = [], [], [], []
+    delays, amplitudes, sigmas, noises, blended = [], [], [], [], []
     expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre)
     for peaks in find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected
@@ -192,8 +192,9 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes):
         delays.append(peaks.delays_samples)
         amplitudes.append(peaks.amplitudes)
         sigmas.append(np.hypot(spread, timing_floor))
+        noises.append(noise)
         blended.append(peaks.fit_residuals > np.maximum(MISFIT_SIGMAS**2 * peaks.noise_sigma**2, (misfit * peaks.amplitudes) ** 2))
-    groups = group_consistent(delays, amplitudes, sigmas, array.microphones, samples_per_metre)
+    groups = group_consistent(delays, amplitudes, sigmas, array.microphones, samples_per_metre, amplitude_sigmas=noises)
     if len(groups) == 0:
         return []
     virtual = groups.located.positions

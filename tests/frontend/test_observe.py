@@ -10,9 +10,10 @@ from frontend import observe_walls
 from frontend.errors import AcousticSlamError
 from frontend.observe import DEFAULT_MAX_PATH_M
 from frontend.peaks import RELATIVE_FLOOR
-from sim import Pose, ShoeboxRoom, transducers
+from frontend.mls import deconvolve
+from sim import Pose, ShoeboxRoom, record, room_response, transducers
 
-from .conftest import FS, C, images_in_robot_frame, match, measured_rirs, true_walls
+from .conftest import FS, MLS15, C, images_in_robot_frame, match, measured_rirs, true_walls
 
 
 def clean_case(seed: int):
@@ -198,3 +199,20 @@ def test_bad_parameters_raise_the_project_error():
         observe_walls(rirs, FS, c=-1.0)
     with pytest.raises(AcousticSlamError, match="unknown frontend method 'magic'"):
         observe_walls(rirs, FS, method="magic")
+
+
+def test_noisy_channels_may_differ_more_in_amplitude():
+    """At 20 dB recording SNR (thesis room, start pose) the two walls 1.5 m away echo about 13
+    to 19 noise sigmas high; amplitude noise alone spreads their four channels by more than a
+    fixed 25 %, which used to drop one of the two. Both must be seen, and seen right."""
+    room, pose = ShoeboxRoom([10.0, 10.0, 10.0]), Pose(1.5, 1.5, 5.0, 0.0)
+    body = transducers(pose)
+    response = room_response(room, body.source, body.microphones, fs=FS, c=C, n=2)
+    normals, offsets = true_walls(room, pose)
+    seen = 0
+    for seed in range(10):
+        recording = record(response.rirs, MLS15, snr_db=20.0, rng=np.random.default_rng(seed))
+        observations = observe_walls(deconvolve(recording, MLS15, rir_samples=8192), FS)
+        near = {w for w, angle, offset in (match(o, normals, offsets) for o in observations) if angle < 1.0 and abs(offset) < 0.01}
+        seen += {0, 2} <= near  # x = 0 behind, y = 0 to the right
+    assert seen >= 9
