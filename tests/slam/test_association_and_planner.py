@@ -75,3 +75,45 @@ def test_planner_never_collides_nor_comes_within_half_a_metre(seed):
         world.move(*plan(np.array([pose.x, pose.y, pose.z, pose.heading]), room.planes))
         assert min(world.pose.x, world.pose.y, *(room.dimensions[:2] - [world.pose.x, world.pose.y])) >= 0.5 - 1e-9
     assert world.collisions == 0
+
+
+def _observation(world_plane: np.ndarray, pose: Pose, source: np.ndarray = DEFAULT_ARRAY.source):
+    """The exact WallObservation of a world plane (n, d) seen from `pose`."""
+    from frontend.observe import WallObservation
+
+    normal = world_plane[:3] @ pose.rotation
+    offset = float(world_plane[:3] @ pose.position + world_plane[3])
+    virtual = source - 2.0 * (normal @ source + offset) * normal
+    return WallObservation(normal, offset, np.eye(3) * 1e-6, virtual, np.zeros(4))
+
+
+def test_two_equidistant_walls_become_two_landmarks():
+    """The robot drives along the diagonal of a corner, so the walls x = 0 and y = 0 stay
+    equally far: each sighting must join its own wall, and both must be found exactly."""
+    west, south = np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0, 0.0])
+    heading = np.pi / 4
+    backend = FactorGraphBackend((1.5, 1.5, 5.0, heading))
+    step = 0.2
+    for k in range(8):
+        pose = Pose(1.5 + k * step / np.sqrt(2), 1.5 + k * step / np.sqrt(2), 5.0, heading)
+        backend.update(None if k == 0 else (step, 0.0), [_observation(west, pose), _observation(south, pose)])
+    walls = backend.walls()
+    assert walls.shape[0] == 2
+    for truth in (west, south):
+        match = walls[np.argmax(walls[:, :3] @ truth[:3])]
+        np.testing.assert_allclose(match, truth, atol=1e-6)
+
+
+def test_a_plane_that_turns_as_the_robot_moves_is_never_confirmed():
+    """A second-order echo's bisector plane turns and shifts with the pose: seen from
+    positions that it does not fit, it stays tentative, and the real wall is unaffected."""
+    south = np.array([0.0, 1.0, 0.0, 0.0])
+    backend = FactorGraphBackend((1.5, 1.5, 5.0, 0.0))
+    for k in range(8):
+        pose = Pose(1.5 + 0.2 * k, 1.5, 5.0, 0.0)
+        angle = np.deg2rad(20.0 + 8.0 * k)  # the phantom's normal turns 8 degrees a step
+        phantom = np.array([np.cos(angle), np.sin(angle), 0.0, -(np.cos(angle) * pose.x + np.sin(angle) * pose.y) + 3.0 + 0.3 * k])
+        backend.update(None if k == 0 else (0.2, 0.0), [_observation(south, pose), _observation(phantom, pose)])
+    walls = backend.walls()
+    assert walls.shape[0] == 1
+    np.testing.assert_allclose(walls[0], south, atol=1e-6)
