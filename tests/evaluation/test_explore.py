@@ -52,6 +52,22 @@ def test_files_are_written_and_trajectories_are_tum(small_run):
     np.testing.assert_allclose(np.linalg.norm(rows[:, 4:], axis=1), 1.0)
 
 
+@pytest.mark.parametrize("backend", ["factor_graph", "ekf", "dead_reckoning"])
+def test_ate_agrees_with_evo_on_the_written_tum_files(small_run, backend):
+    """evo (an independent implementation) reads the TUM files and computes the translation
+    APE without alignment, the first poses coinciding: it must equal the report's ATE."""
+    from evo.core import metrics
+    from evo.tools import file_interface
+
+    out, report = small_run
+    truth = file_interface.read_tum_trajectory_file(str(out / "trajectory_truth.tum"))
+    estimate = file_interface.read_tum_trajectory_file(str(out / f"trajectory_{backend}.tum"))
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((truth, estimate))
+    assert report["backends"][backend]["ate_rmse_m"] > 0.0
+    assert ape.get_statistic(metrics.StatisticsType.rmse) == pytest.approx(report["backends"][backend]["ate_rmse_m"], rel=1e-6)
+
+
 def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
     scenario = Scenario(room=(6.0, 5.0, 3.0), start=(1.5, 1.5, 1.2), steps=8, odometry_noise=(0.02, 2.0), snr_db=30.0, seed=5)
     first = explore(scenario, tmp_path / "a")
