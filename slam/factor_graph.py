@@ -191,8 +191,11 @@ class FactorGraphBackend:
         for key in list(self._planes):
             others = [p.planeCoefficients() for k, p in self._planes.items() if k != key]
             sightings = self._sightings[key][-RETIRE_SAMPLE:]
-            explained = sum(explained_as_second_order(s.virtual_source, s.source, others, s.tolerance_m) for s in sightings)
-            if explained >= RETIRE_FRACTION * len(sightings):
+            explained = explained_as_second_order(
+                np.array([s.virtual_source for s in sightings]), np.array([s.source for s in sightings]),
+                others, np.array([s.tolerance_m for s in sightings]),
+            )
+            if np.count_nonzero(explained) >= RETIRE_FRACTION * len(sightings):
                 self._remove(self._factor_indices.pop(key))
                 del self._planes[key], self._sightings[key]
 

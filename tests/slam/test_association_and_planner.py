@@ -44,6 +44,20 @@ def test_a_corner_echo_is_explained_by_its_two_walls():
     assert not explained_as_second_order(mirror(source, west), source, [west, south])
 
 
+def test_many_echoes_at_once_answer_as_one_at_a_time():
+    rng = np.random.default_rng(2)
+    planes = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [-1.0, 0, 0, 6.0], [0, 0, 1.0, 0]])
+    sources = rng.uniform(0.5, 4.0, (30, 3))
+    # half the echoes are true corner images, half are perturbed by 0.05 to 0.5 m
+    virtual = np.array([mirror(mirror(s, planes[k % 4]), planes[(k + 1) % 4]) for k, s in enumerate(sources)])
+    virtual[::2] += rng.uniform(0.05, 0.5, (15, 3))
+    tolerance = rng.uniform(0.02, 0.3, 30)
+    together = explained_as_second_order(virtual, sources, planes, tolerance)
+    alone = [explained_as_second_order(v, s, planes, t) for v, s, t in zip(virtual, sources, tolerance)]
+    assert together.tolist() == alone
+    assert 0 < sum(alone) < 30
+
+
 def test_exploration_maps_the_six_planes_and_no_phantom():
     room = ShoeboxRoom([6.0, 5.0, 3.0])
     start = Pose(1.5, 1.5, 1.2, 0.0)
