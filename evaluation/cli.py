@@ -87,6 +87,8 @@ def _table(report: dict) -> str:
     planner = report["planner"]
     lines.append(f"planner: collisions {planner['collisions']}, min clearance {planner['min_clearance_m']:.2f} m, "
                  f"perimeter coverage {planner['perimeter_coverage']:.2f}")
+    stages = ", ".join(f"{stage} {report['timing_ms'][stage]['median']:.1f}" for stage in ("simulate", "frontend", "backend", "planner"))
+    lines.append(f"time: {report['wall_time_s']:.1f} s; per step, median ms: {stages}")
     return "\n".join(lines)
 
 

@@ -111,7 +111,9 @@ def write_tum(path: Path, poses: np.ndarray) -> None:
 
 def explore(scenario: Scenario, out: Path, progress=None) -> dict:
     """Run and write OUT/report.json and the trajectories; nothing is left half-written."""
+    began = time.perf_counter()
     report, arrays = run_exploration(scenario, progress)
+    report["wall_time_s"] = time.perf_counter() - began
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".explore-", dir=out.parent))
     try:

@@ -73,7 +73,7 @@ def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
     first = explore(scenario, tmp_path / "a")
     second = explore(scenario, tmp_path / "b")
     for report in (first, second):
-        report.pop("timing_ms")
+        report.pop("timing_ms"), report.pop("wall_time_s")
     assert first == second
     assert (tmp_path / "a" / "trajectory_ekf.tum").read_text() == (tmp_path / "b" / "trajectory_ekf.tum").read_text()
 
