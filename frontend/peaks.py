@@ -263,7 +263,8 @@ def find_peaks_per_channel(
     flat = h.reshape(-1)
     initial = np.concatenate([offset + _three_point_delays(r, i) for offset, r, i in zip(offsets, h, indices)])
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
-    noise_of = np.repeat(noises, [i.size for i in indices])
+    tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
+    noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     if sidelobes < NO_SIDELOBES:
         for _ in range(RESIDUAL_ROUNDS):
             # only where a fit shows more residual than the noise leaves can an arrival hide
@@ -276,17 +277,23 @@ def find_peaks_per_channel(
             if hidden.size == 0:
                 break
             tau, amplitude, cost = refit_with(flat, tau, amplitude, cost, hidden, bandwidth)
-            # a component the joint fit left below the threshold (or negative) was not an arrival
-            row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
-            strong = amplitude > np.asarray(lowest)[row]
-            if not np.all(strong):
-                tau, amplitude, cost = refit_without(flat, tau, amplitude, cost, strong, bandwidth)
+            tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
             noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     row_of = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     return [
         Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])
         for r in range(n_rows)
     ]
+
+
+def _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth):
+    """The fit less every component a joint fit left below its row's threshold (or negative):
+    that was not an arrival; its neighbours are fitted again without it."""
+    row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
+    strong = amplitude > np.asarray(lowest)[row]
+    if np.all(strong):
+        return tau, amplitude, cost
+    return refit_without(flat, tau, amplitude, cost, strong, bandwidth)
 
 
 def expected_threshold(noise: float, rir: NDArray[np.float64]) -> float:

@@ -57,13 +57,19 @@ def test_every_first_order_wall_in_range_is_observed_exactly(seed):
     assert_first_order_walls_observed_exactly(seed)
 
 
-#: Cases that sweeps of random seeds found (3 failures in 1000 seeds, 0.3 %), kept as known
-#: defects: each must still fail, so a fix shows up here.
+#: Cases that sweeps of 2000 random seeds found (7 failures, 0.35 %), kept as known defects:
+#: each must still fail, so a fix shows up here. Six are echoes blended with an arrival about
+#: 2 to 4 samples away that the pulse fit cannot separate; all six are flagged (confidence 0.3, which
+#: the backend does not use).
+BLENDED = "an echo blended with an unresolved arrival 2 to 4 samples away: the normal {} deg off (flagged blended)"
 KNOWN_FAILURES = {
-    751102762: "a wall echo blended with a neighbour 2-4 samples away: offset 1e-8 m, normal 0.052 deg off",
-    3298319671: "a wall echo blended with a neighbour: normal 0.29 deg off (flagged blended)",
+    1231359922: BLENDED.format(0.074),
+    3550526692: BLENDED.format(0.055),
+    3633070342: BLENDED.format(0.077),
+    3724989711: BLENDED.format(0.085),
+    3966145724: BLENDED.format(0.075),
+    3298319671: BLENDED.format(0.29),
     3629566569: "peaks of different image sources grouped: a confident wall 3.4 m from any image source",
-    3754097134: "a first-order echo missed (wall at 3.89 m); its second-order image then looks first-order",
 }
 
 
@@ -71,6 +77,13 @@ KNOWN_FAILURES = {
     "seed", [pytest.param(seed, marks=pytest.mark.xfail(strict=True, reason=why)) for seed, why in KNOWN_FAILURES.items()]
 )
 def test_known_failures_still_fail(seed):
+    assert_first_order_walls_observed_exactly(seed)
+
+
+@pytest.mark.parametrize("seed", [751102762, 3754097134])
+def test_former_failures_pass(seed):
+    """A joint fit of two pulses 2 samples apart that ends with one of them negative: the
+    negative one is dropped and the fit redone, which finds both (these seeds failed so)."""
     assert_first_order_walls_observed_exactly(seed)
 
 
