@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import NoReturn
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,7 +19,7 @@ NOT_BUILT = {
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit status 2
+    def error(self, message: str) -> NoReturn:  # one line, exit status 2
         print(f"acoustic-slam: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 

@@ -8,6 +8,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from sim import OdometryNoise, Pose, ShoeboxRoom
 from slam.dead_reckoning import DeadReckoningBackend
 from slam.ekf import EkfBackend
 from slam.factor_graph import FactorGraphBackend
-from slam.loop import run_online
+from slam.loop import Backend, run_online
 from slam.planner import PlannerSettings
 
 REPORT_SCHEMA = 1
@@ -69,7 +70,7 @@ def run_exploration(scenario: Scenario, progress=None) -> tuple[dict, dict]:
         odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=rng, image_order=scenario.image_order,
     )
     start_tuple = (start.x, start.y, start.z, start.heading)
-    backends = []
+    backends: list[Backend] = []
     if scenario.backend in ("all", "factor-graph"):
         backends.append(FactorGraphBackend(start_tuple, scenario.odometry_noise))
     if scenario.backend in ("all", "ekf"):
@@ -82,7 +83,7 @@ def run_exploration(scenario: Scenario, progress=None) -> tuple[dict, dict]:
     )
     truth = np.array([[p.x, p.y, p.z, p.heading] for p in world.truth])
     true_planes = room.planes
-    report = {
+    report: dict[str, Any] = {
         "schema": REPORT_SCHEMA,
         "scenario": asdict(scenario),
         "steps": scenario.steps,
@@ -94,7 +95,7 @@ def run_exploration(scenario: Scenario, progress=None) -> tuple[dict, dict]:
         },
         "timing_ms": timing_summary(asdict(timings)),
     }
-    arrays = {"truth": truth, "dimensions": room.dimensions, "runs": {}}
+    arrays: dict[str, Any] = {"truth": truth, "dimensions": room.dimensions, "runs": {}}
     for backend in backends:
         poses = backend.poses()
         report["backends"][backend.name] = score_backend(backend.accepted, poses, backend.walls(), truth, true_planes)

@@ -66,5 +66,5 @@ def write_ply(path: Path, points: NDArray[np.float64]) -> None:
     import open3d
 
     cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64).reshape(-1, 3)))
-    if not open3d.io.write_point_cloud(str(path), cloud, write_ascii=True):
+    if not open3d.io.write_point_cloud(Path(path), cloud, write_ascii=True):
         raise OSError(f"could not write {path}")

@@ -90,12 +90,12 @@ def perimeter_coverage(dimensions: NDArray[np.float64], trajectory_xy: NDArray[n
     """Fraction of points every 0.1 m along the walls at the robot's height that the true
     trajectory passed within 2.5 m of."""
     length, width = dimensions[:2]
-    points = []
+    pieces = []
     for a, b in [((0, 0), (length, 0)), ((length, 0), (length, width)), ((length, width), (0, width)), ((0, width), (0, 0))]:
         count = max(int(np.hypot(b[0] - a[0], b[1] - a[1]) / COVERAGE_SPACING_M), 1)
         t = np.arange(count) / count
-        points.append(np.array(a) + t[:, None] * (np.array(b) - np.array(a)))
-    points = np.concatenate(points)
+        pieces.append(np.array(a) + t[:, None] * (np.array(b) - np.array(a)))
+    points = np.concatenate(pieces)
     nearest = np.min(np.linalg.norm(points[:, None, :] - trajectory_xy[None, :, :], axis=2), axis=1)
     return float(np.mean(nearest <= COVERAGE_RADIUS_M))
 

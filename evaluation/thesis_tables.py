@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.signal import fftconvolve
 
 from frontend.mls import deconvolve, mls
@@ -43,8 +43,9 @@ THESIS_TABLE_4_3 = {(1, "baseline"): 0.3002, (1, "quadratic"): 0.0281, (4, "base
 THESIS_TABLE_4_4 = {(1, "baseline"): 0.2990, (1, "quadratic"): 0.0344, (4, "baseline"): 0.3199, (4, "quadratic"): 0.0435}
 
 
-def matlab_round(x: NDArray[np.float64]) -> NDArray[np.float64]:
+def matlab_round(x: ArrayLike) -> NDArray[np.float64]:
     """MATLAB's round: halves away from zero (numpy's rint rounds them to even)."""
+    x = np.asarray(x, dtype=np.float64)
     return np.sign(x) * np.floor(np.abs(x) + 0.5)
 
 
@@ -56,7 +57,7 @@ def thesis_peak_list(n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     bins = matlab_round(FS * distance / C) + 1
     raw = np.unique(FS * distance / C + 1)
     unique_bins, which = np.unique(bins, return_inverse=True)
-    amplitude = np.bincount(which, weights=images.gains / distance)
+    amplitude = np.bincount(which, weights=images.gains / distance).astype(np.float64, copy=False)
     amplitude /= np.max(np.abs(amplitude))
     if unique_bins.size != raw.size:  # rir.m would fail to concatenate [listh rawtime]
         raise ValueError(f"{unique_bins.size} bins for {raw.size} arrival times")
@@ -101,7 +102,7 @@ def find_one_peak(h: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[
 
 def quadratic_peaks(h: NDArray[np.float64]) -> NDArray[np.float64]:
     """Appendix B.1's loop: find_one_peak, then quad_fit on the untouched RIR; sorted."""
-    peaks = []
+    peaks: list[float] = []
     current = h
     while True:
         current, indices = find_one_peak(current)

@@ -185,22 +185,22 @@ def group_consistent(
         for ch, peak in enumerate(peaks_of[c]):
             uses[ch][peak] = held[ch] + 1
             uses_merged[ch][peak] = merged_of[c][ch]
-    chosen = np.array(chosen, dtype=np.int64)
-    chosen = chosen[np.argsort(times[chosen].mean(axis=1))] if chosen.size else chosen
-    result = Located(located.positions[chosen], located.covariances[chosen], located.chi2[chosen])
-    relocate = np.flatnonzero(np.sum(merged[chosen], axis=1) == 1)
+    order = np.array(chosen, dtype=np.int64)
+    order = order[np.argsort(times[order].mean(axis=1))] if order.size else order
+    result = Located(located.positions[order], located.covariances[order], located.chi2[order])
+    relocate = np.flatnonzero(np.sum(merged[order], axis=1) == 1)
     if relocate.size:
         # A merged peak times two echoes at once: exact only if they coincide. Where one
         # channel holds such a peak it is given the spread of two unresolved pulses and the
         # source found again from the other three. (Where several do, as for the floor and
         # ceiling seen from half height, the echoes coincide by symmetry and are kept.)
-        g = chosen[relocate]
+        g = order[relocate]
         widened = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
         again = locate(times[g] / samples_per_metre, microphones, widened / samples_per_metre)
         result.positions[relocate] = again.positions
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2
-    return Groups(delays_samples=times[chosen], peak_index=index[chosen], located=result)
+    return Groups(delays_samples=times[order], peak_index=index[order], located=result)
 
 
 def _empty_groups(n_channels: int) -> Groups:

@@ -153,7 +153,7 @@ def _inverse_filter(sequence_bytes: bytes) -> NDArray[np.complex128]:
     conj(S) / (N + 1), with the floor removal of `_remove_floor` folded into the DC bin (adding
     sum(z) / (N + 1) to every sample adds N Z[0] / (N + 1) there, which leaves H[0] = Z[0])."""
     s = np.frombuffer(sequence_bytes, dtype=np.float64)
-    spectrum = np.conj(np.fft.rfft(s)) / (s.size + 1)
+    spectrum = np.conj(np.fft.rfft(s)).astype(np.complex128) / (s.size + 1)
     spectrum[0] *= s.size + 1
     spectrum.setflags(write=False)
     return spectrum

@@ -191,7 +191,7 @@ def render_pulses(length: int, tau: NDArray[np.float64], amplitude: NDArray[np.f
     k = np.rint(tau).astype(np.int64)[:, None] + OFFSETS[None, :]
     g, _ = sinc_and_slope(k - tau[:, None], bandwidth)
     keep = (k >= 0) & (k < length)
-    return np.bincount(k[keep], weights=(amplitude[:, None] * g)[keep], minlength=length)
+    return np.bincount(k[keep], weights=(amplitude[:, None] * g)[keep], minlength=length).astype(np.float64, copy=False)
 
 
 def estimate_bandwidth(rirs: NDArray[np.float64], peak_indices: NDArray[np.int64]) -> float:

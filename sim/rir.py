@@ -70,7 +70,7 @@ def render_rirs(
     keep = (sample >= 0) & (sample < length)
     channel = np.broadcast_to(np.arange(n_channels)[:, None, None], sample.shape)
     flat = (channel * length + sample)[keep]
-    rirs = np.bincount(flat, weights=values[keep], minlength=n_channels * length)
+    rirs = np.bincount(flat, weights=values[keep], minlength=n_channels * length).astype(np.float64, copy=False)
     return rirs.reshape(n_channels, length)
 
 

@@ -39,16 +39,16 @@ def explained_as_second_order(
     source: NDArray[np.float64],
     planes: list[NDArray[np.float64]] | NDArray[np.float64],
     tolerance_m: float | NDArray[np.float64] = EXPLAINED_M,
-) -> bool | NDArray[np.bool_]:
+) -> NDArray[np.bool_]:
     """Whether the image source (world frame) is the loudspeaker mirrored in one known plane
     and then in another: a second-order echo, whose bisector plane is a phantom.
 
     Several echoes at once: `virtual_source` and `source` (S, 3), `tolerance_m` (S,) or one
-    value; the answer is then (S,)."""
+    value; the answer is then (S,), else a 0-d array."""
     p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
     virtual = np.asarray(virtual_source, dtype=np.float64)
     if p.shape[0] < 2:
-        return np.zeros(virtual.shape[:-1], dtype=bool) if virtual.ndim > 1 else False
+        return np.zeros(virtual.shape[:-1], dtype=bool)
     normals, offsets = p[:, :3], p[:, 3]
     src = np.asarray(source, dtype=np.float64)
     once = src[..., None, :] - 2.0 * (src @ normals.T + offsets)[..., :, None] * normals  # (..., P, 3): mirrored once
@@ -57,8 +57,7 @@ def explained_as_second_order(
     tolerance = np.asarray(tolerance_m, dtype=np.float64)[..., None, None]
     close = np.linalg.norm(twice - virtual[..., None, None, :], axis=-1) < tolerance
     close[..., np.arange(p.shape[0]), np.arange(p.shape[0])] = False
-    explained = np.any(close, axis=(-2, -1))
-    return bool(explained) if explained.ndim == 0 else explained
+    return np.any(close, axis=(-2, -1))
 
 
 #: Planes this far apart in normal (cosine) or offset (m) are not compared further.

@@ -161,7 +161,7 @@ class EkfBackend:
             return False
         tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
         source = self._world(np.array([0.15, 0.0, 0.0]))
-        return explained_as_second_order(self._world(observation.virtual_source), source, planes, tolerance)
+        return bool(explained_as_second_order(self._world(observation.virtual_source), source, planes, tolerance))
 
     def _duplicate(self, z) -> bool:
         """Whether a wall in the state is already this near (it only missed the gate)."""

@@ -28,6 +28,7 @@ from slam.association import (
     mahalanobis2,
 )
 from slam.geometry import odometry_sigmas, plane_covariance, plane_from_wall_point, planar_pose, relative_motion
+from slam.incremental import FixedLagSolver, IncrementalSolver, Isam2Solver
 from slam.plane_factor import plane_factor, plane_prior
 
 HUBER_K = 1.345
@@ -64,9 +65,9 @@ class FactorGraphBackend:
         parameters.setRelinearizeThreshold(0.01)
         # Every pose sees the same few planes, so plain iSAM2's cost per step grows with the run.
         # The fixed-lag smoother marginalises poses older than the lag and keeps the planes.
-        self._lag = lag_steps
-        self._smoother = None if lag_steps is None else gtsam.IncrementalFixedLagSmoother(float(lag_steps), parameters)
-        self._isam = gtsam.ISAM2(parameters) if lag_steps is None else None
+        self._solver: IncrementalSolver = (
+            Isam2Solver(parameters) if lag_steps is None else FixedLagSolver(parameters, lag_steps)
+        )
         self._noise = odometry_noise
         self._step = 0
         self._poses: dict[int, gtsam.Pose3] = {0: planar_pose(*start)}
@@ -81,7 +82,7 @@ class FactorGraphBackend:
         self._owners.append(None)
         values = gtsam.Values()
         values.insert(X(0), self._poses[0])
-        self._pending = (graph, values)
+        self._pending: tuple[gtsam.NonlinearFactorGraph, gtsam.Values] | None = (graph, values)
         self._pose_covariance = np.diag(PRIOR_SIGMAS**2)
 
     def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
@@ -102,17 +103,16 @@ class FactorGraphBackend:
             if observation.first_order_confidence >= MIN_CONFIDENCE:
                 self._associate(observation, graph, values)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
-        result = self._solve(graph, values)
-        for owner, index in zip(self._owners, result.getNewFactorsIndices()):
+        new_indices = self._solver.update(graph, values, [L(key) for key in self._planes], self._step)
+        for owner, index in zip(self._owners, new_indices):
             if owner is not None:
-                self._factor_indices[owner].append(int(index))
+                self._factor_indices[owner].append(index)
         self._owners = []
         if self._step % PLANE_REFRESH_STEPS == 0:
             self._retire_phantoms()
-        solver = self._isam if self._smoother is None else self._smoother
-        self._poses[self._step] = solver.calculateEstimatePose3(X(self._step))
+        self._poses[self._step] = self._solver.pose(X(self._step))
         if self._step % COVARIANCE_REFRESH_STEPS == 0 or values.size() > 1:
-            self._pose_covariance = solver.marginalCovariance(X(self._step))  # else as predicted
+            self._pose_covariance = self._solver.covariance(X(self._step))  # else as predicted
         if self._step % PLANE_REFRESH_STEPS == 0 or values.size() > 1:
             # the whole estimate costs time linear in the run; the planes settle fast, so
             # they are read back every few steps and whenever a new one joins
@@ -164,7 +164,7 @@ class FactorGraphBackend:
         """Whether known planes (confirmed, or tentative) explain the echo as second order."""
         planes = [p.planeCoefficients() for p in self._planes.values()]
         planes += [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
-        return explained_as_second_order(sighting.virtual_source, sighting.source, planes, sighting.tolerance_m)
+        return bool(explained_as_second_order(sighting.virtual_source, sighting.source, planes, sighting.tolerance_m))
 
     def _promote(self, tentative: Tentative, graph, values) -> None:
         key = self._next_key
@@ -196,8 +196,8 @@ class FactorGraphBackend:
                 others, np.array([s.tolerance_m for s in sightings]),
             )
             if np.count_nonzero(explained) >= RETIRE_FRACTION * len(sightings):
-                self._remove(self._factor_indices.pop(key))
                 del self._planes[key], self._sightings[key]
+                self._solver.remove(self._factor_indices.pop(key), [L(k) for k in self._planes], self._step)
 
     @property
     def accepted(self) -> list[tuple[int, NDArray[np.float64]]]:
@@ -212,32 +212,12 @@ class FactorGraphBackend:
         robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gaussian)
         return plane_factor(measured.planeCoefficients(), robust, X(pose_index), L(key))
 
-    def _solve(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.ISAM2Result:
-        """One incremental update with the step's new factors and values only."""
-        if self._smoother is None:
-            return self._isam.update(graph, values)
-        # the planes are kept: each is stamped with the present step, so never falls behind
-        stamps = {X(self._step): float(self._step)} if values.exists(X(self._step)) else {}
-        stamps.update({L(key): float(self._step) for key in self._planes})
-        self._smoother.update(graph, values, stamps)
-        return self._smoother.getISAM2Result()
-
-    def _remove(self, indices: list[int]) -> None:
-        if self._smoother is None:
-            self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), indices)
-            return
-        present = self._smoother.getFactors()
-        alive = [i for i in indices if i < present.size() and present.exists(i)]  # not yet marginalised
-        stamps = {L(key): float(self._step) for key in self._planes}
-        self._smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), stamps, alive)
-
     def _read_back(self) -> None:
         """Planes, and the poses still being smoothed, from the whole current estimate."""
-        estimate = self._isam.calculateEstimate() if self._smoother is None else self._smoother.calculateEstimate()
+        estimate = self._solver.estimate()
         for key in self._planes:
             self._planes[key] = estimate.atOrientedPlane3(L(key))
-        first = 0 if self._smoother is None else max(0, self._step - self._lag)
-        for k in range(first, self._step + 1):
+        for k in range(self._solver.smoothed_since(self._step), self._step + 1):
             if estimate.exists(X(k)):
                 self._poses[k] = estimate.atPose3(X(k))
 

@@ -32,7 +32,11 @@ class World(Protocol):
 
 class Backend(Protocol):
     name: str
-    accepted: list
+
+    @property
+    def accepted(self) -> list[tuple[int, NDArray[np.float64]]]:
+        """Every observation the backend put on its map: (pose index, wall point, robot frame)."""
+        ...
 
     def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None: ...
 
