@@ -90,9 +90,24 @@ def mahalanobis2(
 
     Unit3's error vector vanishes for opposite normals as well as equal ones (the floor and
     the ceiling), so planes whose normals differ by more than a right angle never match."""
-    d_plane = np.zeros((3, 3), order="F")
+    return predicted_mahalanobis2(predict(world_plane, pose), pose_covariance, measured, covariance)
+
+
+def predict(world_plane: gtsam.OrientedPlane3, pose: gtsam.Pose3) -> tuple[gtsam.OrientedPlane3, NDArray[np.float64]]:
+    """The world plane seen from `pose`, and its Jacobian with respect to the pose (3 x 6)."""
     d_pose = np.zeros((3, 6), order="F")
-    predicted = world_plane.transform(pose, d_plane, d_pose)
+    predicted = world_plane.transform(pose, np.zeros((3, 3), order="F"), d_pose)
+    return predicted, d_pose
+
+
+def predicted_mahalanobis2(
+    prediction: tuple[gtsam.OrientedPlane3, NDArray[np.float64]],
+    pose_covariance: NDArray[np.float64],
+    measured: gtsam.OrientedPlane3,
+    covariance: NDArray[np.float64],
+) -> float:
+    """`mahalanobis2` from a `predict`ion made once for every observation of a step."""
+    predicted, d_pose = prediction
     if predicted.normal().point3() @ measured.normal().point3() <= 0.0:
         return np.inf
     d_error = np.zeros((3, 3), order="F")

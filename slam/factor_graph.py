@@ -26,6 +26,8 @@ from slam.association import (
     Tentative,
     distinct_poses,
     mahalanobis2,
+    predict,
+    predicted_mahalanobis2,
 )
 from slam.geometry import odometry_sigmas, plane_covariance, plane_from_wall_point, planar_pose, relative_motion
 from slam.incremental import FixedLagSolver, IncrementalSolver, Isam2Solver
@@ -84,6 +86,8 @@ class FactorGraphBackend:
         values.insert(X(0), self._poses[0])
         self._pending: tuple[gtsam.NonlinearFactorGraph, gtsam.Values] | None = (graph, values)
         self._pose_covariance = np.diag(PRIOR_SIGMAS**2)
+        self._predictions: dict[int, tuple[gtsam.OrientedPlane3, NDArray[np.float64]]] = {}
+        self._plane_rows: NDArray[np.float64] | None = None  # the confirmed planes as rows, this step
 
     def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
         graph, values = self._pending if self._pending else (gtsam.NonlinearFactorGraph(), gtsam.Values())
@@ -99,9 +103,12 @@ class FactorGraphBackend:
             self._poses[self._step] = self._poses[previous].compose(motion)
             values.insert(X(self._step), self._poses[self._step])
             self._pose_covariance = self._pose_covariance + np.diag(sigmas**2)  # predicted, roughly
+        self._predictions.clear()  # the planes as this pose sees them, made when first needed
+        self._plane_rows = None
+        spread = np.sqrt(np.diag(self._pose_covariance))
         for observation in observations:
             if observation.first_order_confidence >= MIN_CONFIDENCE:
-                self._associate(observation, graph, values)
+                self._associate(observation, graph, values, spread)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
         new_indices = self._solver.update(graph, values, [L(key) for key in self._planes], self._step)
         for owner, index in zip(self._owners, new_indices):
@@ -118,13 +125,13 @@ class FactorGraphBackend:
             # they are read back every few steps and whenever a new one joins
             self._read_back()
 
-    def _associate(self, observation: WallObservation, graph, values) -> None:
+    def _associate(self, observation: WallObservation, graph, values, spread: NDArray[np.float64]) -> None:
+        """`spread`: the current pose's standard deviations (GTSAM's tangent order)."""
         pose = self._poses[self._step]
         measured = plane_from_wall_point(observation.wall_point)
         covariance = plane_covariance(observation.wall_point, observation.covariance) + np.diag(COVARIANCE_FLOOR**2)
         # the image source is twice as far out as the wall point, and as uncertain twice over;
         # in the world it also moves with the pose's uncertainty, the heading's times its range
-        spread = np.sqrt(np.diag(self._pose_covariance))
         pose_spread = np.linalg.norm(observation.virtual_source) * spread[2] + np.hypot(spread[3], spread[4])
         tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))) + 3.0 * pose_spread)
         sighting = Sighting(
@@ -133,10 +140,15 @@ class FactorGraphBackend:
         )
         keys = list(self._planes)
         best, best_d2 = None, GATE_CHI2
-        for index in candidates(self._plane_array(), pose, measured):
-            d2 = mahalanobis2(self._planes[keys[index]], pose, self._pose_covariance, measured, covariance)
+        if self._plane_rows is None:
+            self._plane_rows = np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
+        for index in candidates(self._plane_rows, pose, measured):
+            key = keys[index]
+            if key not in self._predictions:
+                self._predictions[key] = predict(self._planes[key], pose)
+            d2 = predicted_mahalanobis2(self._predictions[key], self._pose_covariance, measured, covariance)
             if d2 < best_d2:
-                best, best_d2 = keys[index], d2
+                best, best_d2 = key, d2
         if best is not None:
             self._add_sighting(graph, sighting, best)
             return
@@ -157,9 +169,6 @@ class FactorGraphBackend:
         world_plane = measured.transform(pose.inverse())
         self._tentative.append(Tentative(world_plane, [sighting], self._step))
 
-    def _plane_array(self) -> NDArray[np.float64]:
-        return np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
-
     def _explained(self, sighting: Sighting, exclude: Tentative | None = None) -> bool:
         """Whether known planes (confirmed, or tentative) explain the echo as second order."""
         planes = [p.planeCoefficients() for p in self._planes.values()]
@@ -170,6 +179,7 @@ class FactorGraphBackend:
         key = self._next_key
         self._next_key += 1
         self._planes[key] = tentative.world_plane
+        self._plane_rows = None
         values.insert(L(key), tentative.world_plane)
         # a weak prior keeps a landmark determined even when the robust loss mutes its factors
         graph.add(plane_prior(tentative.world_plane, gtsam.noiseModel.Diagonal.Sigmas(LANDMARK_PRIOR_SIGMAS), L(key)))
