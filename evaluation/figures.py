@@ -28,17 +28,23 @@ def _room(axes, dimensions: NDArray[np.float64]) -> None:
     axes.set_ylabel("y (m)")
 
 
+def _seen_from_above(points: NDArray[np.float64], height: float) -> NDArray[np.float64]:
+    """The map points on walls (near the robot's height): floor and ceiling points would
+    fall on the robot's own path in a view from above."""
+    return points[np.abs(points[:, 2] - height) < 1.0] if points.size else points.reshape(-1, 3)
+
+
 def plot_map(path: Path, dimensions, truth, runs: dict[str, tuple[list, NDArray[np.float64]]]) -> None:
     """Map points and trajectories of every backend over the true room, from above."""
     figure, axes = plt.subplots(figsize=(6, 6))
     _room(axes, dimensions)
     axes.plot(truth[:, 0], truth[:, 1], color="black", linestyle="--", linewidth=0.8, label="true path")
-    for name, (accepted, poses) in runs.items():
-        points = place_points(accepted, poses)
-        vertical = np.abs(points[:, 2] - truth[0, 2]) < 1.0 if points.size else np.zeros(0, bool)
+    # the first run (the one that steered) is drawn last, on top of the others
+    for layer, (name, (accepted, poses)) in enumerate(reversed(list(runs.items()))):
+        points = _seen_from_above(place_points(accepted, poses), truth[0, 2])
         colour = COLOURS.get(name, "tab:gray")
-        axes.scatter(points[vertical, 0], points[vertical, 1], s=3, color=colour, label=f"{name} map")
-        axes.plot(poses[:, 0], poses[:, 1], color=colour, linewidth=0.8, alpha=0.7)
+        axes.scatter(points[:, 0], points[:, 1], s=3, color=colour, zorder=2 + layer, label=f"{name} map")
+        axes.plot(poses[:, 0], poses[:, 1], color=colour, linewidth=0.8, alpha=0.7, zorder=2 + layer, label=f"{name} path")
     axes.legend(loc="center", fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=150)
@@ -51,7 +57,7 @@ def plot_map_steps(path: Path, dimensions, accepted: list, poses: NDArray[np.flo
     figure, grid = plt.subplots(1, len(steps), figsize=(3 * len(steps), 3.2))
     for axes, step in zip(np.atleast_1d(grid), steps):
         _room(axes, dimensions)
-        points = place_points([a for a in accepted if a[0] < step], poses)
+        points = _seen_from_above(place_points([a for a in accepted if a[0] < step], poses), poses[0, 2])
         if points.size:
             axes.scatter(points[:, 0], points[:, 1], s=2, color=COLOURS.get(name, "tab:gray"))
         axes.plot(poses[:step, 0], poses[:step, 1], color="black", linewidth=0.6)
