@@ -117,7 +117,7 @@ def predicted_mahalanobis2(
     return float(error @ np.linalg.solve(total, error))
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: its fields hold arrays
 class Sighting:
     """One observation of a plane: which pose, the measured plane (pose frame), its covariance."""
 
@@ -129,7 +129,7 @@ class Sighting:
     tolerance_m: float = EXPLAINED_M  # how near a known second-order image explains it
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: its fields hold arrays
 class Tentative:
     """A plane seen too few times to be trusted: its world-frame estimate and its sightings."""
 

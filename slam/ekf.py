@@ -183,7 +183,7 @@ class EkfBackend:
                 spread = {tuple(np.round(p / MIN_BASELINE_M)) for _, _, p in sightings}
                 if len(spread) >= CONFIRMATIONS:
                     self._augment(np.mean([w for _, w, _ in sightings], axis=0), covariance)
-                    self._tentative.remove(sightings)
+                    self._tentative = [t for t in self._tentative if t is not sightings]
                 return
         self._tentative.append([(step, world, position)])
 

@@ -131,3 +131,20 @@ def test_a_plane_that_turns_as_the_robot_moves_is_never_confirmed():
     walls = backend.walls()
     assert walls.shape[0] == 1
     np.testing.assert_allclose(walls[0], south, atol=1e-6)
+
+
+def test_the_ekf_confirms_a_wall_behind_an_unconfirmed_one():
+    """A wall seen three times from only two places stays tentative, ahead of one seen from
+    three places, which is confirmed: dropping that one from the tentative list once compared
+    the two lists' arrays (a crash)."""
+    from slam.ekf import EkfBackend
+
+    west, south = np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0, 0.0])
+    backend = EkfBackend((1.5, 1.5, 5.0, 0.0))
+    seen = {0: [west, west, south], 1: [west, south], 2: [south]}
+    for k in range(3):
+        pose = Pose(1.5 + 0.2 * k, 1.5, 5.0, 0.0)
+        backend.update(None if k == 0 else (0.2, 0.0), [_observation(plane, pose) for plane in seen[k]])
+    walls = backend.walls()
+    assert walls.shape[0] == 1
+    np.testing.assert_allclose(walls[0], south, atol=1e-6)
