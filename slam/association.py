@@ -34,30 +34,41 @@ def mirror(point: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np
     return point - 2.0 * (plane[:3] @ point + plane[3]) * plane[:3]
 
 
-def explained_as_second_order(
+def explained_as_image(
     virtual_source: NDArray[np.float64],
     source: NDArray[np.float64],
     planes: list[NDArray[np.float64]] | NDArray[np.float64],
     tolerance_m: float | NDArray[np.float64] = EXPLAINED_M,
+    max_order: int = 2,
 ) -> NDArray[np.bool_]:
-    """Whether the image source (world frame) is the loudspeaker mirrored in one known plane
-    and then in another: a second-order echo, whose bisector plane is a phantom.
+    """Whether the image source (world frame) is the loudspeaker mirrored in two to
+    `max_order` different known planes in turn: a higher-order echo, whose bisector plane is a
+    phantom. (A plane used twice adds nothing new: between perpendicular walls the mirrors
+    commute, so floor, wall, floor is the wall's own first-order image.) In a small room third-order echoes are strong
+    enough to be heard; a robot driving along a wall sees their phantom planes stay put.
 
     Several echoes at once: `virtual_source` and `source` (S, 3), `tolerance_m` (S,) or one
     value; the answer is then (S,), else a 0-d array."""
     p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
     virtual = np.asarray(virtual_source, dtype=np.float64)
+    explained = np.zeros(virtual.shape[:-1], dtype=bool)
     if p.shape[0] < 2:
-        return np.zeros(virtual.shape[:-1], dtype=bool)
+        return explained
     normals, offsets = p[:, :3], p[:, 3]
     src = np.asarray(source, dtype=np.float64)
-    once = src[..., None, :] - 2.0 * (src @ normals.T + offsets)[..., :, None] * normals  # (..., P, 3): mirrored once
-    side = once @ normals.T + offsets  # [..., i, j]: image i against plane j
-    twice = once[..., :, None, :] - 2.0 * side[..., :, :, None] * normals  # (..., P, P, 3)
+    images = src[..., None, :] - 2.0 * (src @ normals.T + offsets)[..., :, None] * normals  # (..., M, 3)
+    used = np.eye(p.shape[0], dtype=bool)  # [m, j]: image m was mirrored in plane j
     tolerance = np.asarray(tolerance_m, dtype=np.float64)[..., None, None]
-    close = np.linalg.norm(twice - virtual[..., None, None, :], axis=-1) < tolerance
-    close[..., np.arange(p.shape[0]), np.arange(p.shape[0])] = False
-    return np.any(close, axis=(-2, -1))
+    for _ in range(2, max_order + 1):
+        side = images @ normals.T + offsets  # [..., m, j]: image m against plane j
+        mirrored = images[..., :, None, :] - 2.0 * side[..., :, :, None] * normals  # (..., M, P, 3)
+        fresh = ~used  # [m, j]: plane j is new to image m
+        close = (np.linalg.norm(mirrored - virtual[..., None, None, :], axis=-1) < tolerance) & fresh
+        explained |= np.any(close, axis=(-2, -1))
+        keep = fresh.reshape(-1)
+        images = mirrored.reshape(*mirrored.shape[:-3], -1, 3)[..., keep, :]
+        used = (used[:, None, :] | np.eye(p.shape[0], dtype=bool)[None, :, :]).reshape(-1, p.shape[0])[keep]
+    return explained
 
 
 #: Planes this far apart in normal (cosine) or offset (m) are not compared further.
@@ -126,7 +137,7 @@ class Sighting:
     covariance: NDArray[np.float64]
     virtual_source: NDArray[np.float64]  # world frame, where the echo's image source was
     source: NDArray[np.float64]  # world frame, where the loudspeaker was
-    tolerance_m: float = EXPLAINED_M  # how near a known second-order image explains it
+    tolerance_m: float = EXPLAINED_M  # how near a known higher-order image explains it
 
 
 @dataclass(eq=False)  # compared by identity: its fields hold arrays

@@ -13,7 +13,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
 from frontend.observe import WallObservation
-from slam.association import CONFIRMATIONS, EXPLAINED_M, GATE_CHI2, MIN_BASELINE_M, explained_as_second_order
+from slam.association import CONFIRMATIONS, EXPLAINED_M, GATE_CHI2, MIN_BASELINE_M, explained_as_image
 
 VERTICAL_LIMIT = 0.05  # walls only: their normals lie within 3 degrees of horizontal
 MIN_CONFIDENCE = 0.5
@@ -155,13 +155,13 @@ class EkfBackend:
         return np.array([x + c * point[0] - s * point[1], y + s * point[0] + c * point[1], self._z + point[2]])
 
     def _explained(self, observation: WallObservation) -> bool:
-        """A second-order image of two walls in the state is not a new wall."""
+        """A second- or third-order image of walls in the state is not a new wall."""
         planes = list(self.walls())
         if len(planes) < 2:
             return False
         tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
         source = self._world(np.array([0.15, 0.0, 0.0]))
-        return bool(explained_as_second_order(self._world(observation.virtual_source), source, planes, tolerance))
+        return bool(explained_as_image(self._world(observation.virtual_source), source, planes, tolerance, max_order=3))
 
     def _duplicate(self, z) -> bool:
         """Whether a wall in the state is already this near (it only missed the gate)."""

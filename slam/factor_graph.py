@@ -22,7 +22,7 @@ from slam.association import (
     TENTATIVE_STEPS,
     Sighting,
     candidates,
-    explained_as_second_order,
+    explained_as_image,
     Tentative,
     distinct_poses,
     mahalanobis2,
@@ -170,10 +170,12 @@ class FactorGraphBackend:
         self._tentative.append(Tentative(world_plane, [sighting], self._step))
 
     def _explained(self, sighting: Sighting, exclude: Tentative | None = None) -> bool:
-        """Whether known planes (confirmed, or tentative) explain the echo as second order."""
-        planes = [p.planeCoefficients() for p in self._planes.values()]
-        planes += [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
-        return bool(explained_as_second_order(sighting.virtual_source, sighting.source, planes, sighting.tolerance_m))
+        """Whether known planes explain the echo as a higher-order image: second order with
+        the tentative planes too, third order with the confirmed ones."""
+        confirmed = [p.planeCoefficients() for p in self._planes.values()]
+        planes = confirmed + [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
+        v, s, tolerance = sighting.virtual_source, sighting.source, sighting.tolerance_m
+        return bool(explained_as_image(v, s, planes, tolerance) or explained_as_image(v, s, confirmed, tolerance, max_order=3))
 
     def _promote(self, tentative: Tentative, graph, values) -> None:
         key = self._next_key
@@ -195,15 +197,15 @@ class FactorGraphBackend:
         self._sightings[key].append(sighting)
 
     def _retire_phantoms(self) -> None:
-        """Drop a confirmed plane once most of its echoes turn out to be second-order images of
-        two other confirmed planes (seen before those planes were known): its factors are
+        """Drop a confirmed plane once most of its echoes turn out to be higher-order images of
+        other confirmed planes (seen before those planes were known): its factors are
         removed from iSAM2 and the landmark keeps only its weak prior."""
         for key in list(self._planes):
             others = [p.planeCoefficients() for k, p in self._planes.items() if k != key]
             sightings = self._sightings[key][-RETIRE_SAMPLE:]
-            explained = explained_as_second_order(
+            explained = explained_as_image(
                 np.array([s.virtual_source for s in sightings]), np.array([s.source for s in sightings]),
-                others, np.array([s.tolerance_m for s in sightings]),
+                others, np.array([s.tolerance_m for s in sightings]), max_order=3,
             )
             if np.count_nonzero(explained) >= RETIRE_FRACTION * len(sightings):
                 del self._planes[key], self._sightings[key]

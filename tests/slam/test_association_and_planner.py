@@ -8,7 +8,7 @@ from frontend import mls
 from frontend.array import DEFAULT_ARRAY
 from evaluation.simulated_world import SimulatedWorld
 from sim import OdometryNoise, Pose, ShoeboxRoom
-from slam.association import explained_as_second_order, mahalanobis2, mirror
+from slam.association import explained_as_image, mahalanobis2, mirror
 from slam.factor_graph import FactorGraphBackend
 from slam.geometry import plane_from_wall_point
 from slam.loop import run_online
@@ -40,8 +40,20 @@ def test_a_corner_echo_is_explained_by_its_two_walls():
     source = np.array([1.65, 1.5, 5.0])
     west, south = np.array([1.0, 0, 0, 0]), np.array([0, 1.0, 0, 0])
     corner_image = mirror(mirror(source, west), south)
-    assert explained_as_second_order(corner_image, source, [west, south])
-    assert not explained_as_second_order(mirror(source, west), source, [west, south])
+    assert explained_as_image(corner_image, source, [west, south])
+    assert not explained_as_image(mirror(source, west), source, [west, south])
+
+
+def test_a_third_order_echo_is_explained_by_its_three_planes():
+    """Wall, ceiling, floor: heard in a small room, and its phantom plane stays put as the
+    robot drives along the wall."""
+    source = np.array([1.15, 1.0, 1.5])
+    north, ceiling, floor = np.array([0, -1.0, 0, 4.0]), np.array([0, 0, -1.0, 3.0]), np.array([0, 0, 1.0, 0])
+    image = mirror(mirror(mirror(source, north), ceiling), floor)
+    planes = [north, ceiling, floor]
+    assert explained_as_image(image, source, planes, max_order=3)
+    assert not explained_as_image(image, source, planes, max_order=2)
+    assert not explained_as_image(mirror(source, north), source, planes, max_order=3)
 
 
 def test_many_echoes_at_once_answer_as_one_at_a_time():
@@ -52,8 +64,8 @@ def test_many_echoes_at_once_answer_as_one_at_a_time():
     virtual = np.array([mirror(mirror(s, planes[k % 4]), planes[(k + 1) % 4]) for k, s in enumerate(sources)])
     virtual[::2] += rng.uniform(0.05, 0.5, (15, 3))
     tolerance = rng.uniform(0.02, 0.3, 30)
-    together = explained_as_second_order(virtual, sources, planes, tolerance)
-    alone = [explained_as_second_order(v, s, planes, t) for v, s, t in zip(virtual, sources, tolerance)]
+    together = explained_as_image(virtual, sources, planes, tolerance)
+    alone = [explained_as_image(v, s, planes, t) for v, s, t in zip(virtual, sources, tolerance)]
     assert together.tolist() == alone
     assert 0 < sum(alone) < 30
 
