@@ -36,6 +36,8 @@ MAX_CANDIDATES = 6
 CHI2_GATE = 16.0
 #: A peak at least this many times its group's other peaks may hold two merged echoes.
 MERGED_AMPLITUDE_RATIO = 1.6
+#: Most echoes one peak may hold.
+MAX_MERGED = 3
 #: Timing spread (samples) given to a peak that holds two merged echoes.
 MERGED_SIGMA_SAMPLES = 0.3
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
@@ -156,10 +158,13 @@ def group_consistent(
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
     amps = np.abs(np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1))
     # One source's echo falls off as 1 / path, so amplitude x path is alike in every channel;
-    # where two echoes of equal path arrive together the peak holds twice that.
+    # where two or three echoes of equal path arrive together the peak holds that many times
+    # it (a wall, the floor and the ceiling all 1.5 m away, for instance).
     strength = amps * times
-    merged = strength >= MERGED_AMPLITUDE_RATIO * strength.min(axis=1, keepdims=True)
-    single = np.log(strength / np.where(merged, 2.0, 1.0))
+    ratio = strength / strength.min(axis=1, keepdims=True)
+    echoes = np.where(ratio >= MERGED_AMPLITUDE_RATIO, np.clip(np.rint(ratio), 2, MAX_MERGED), 1)
+    merged = echoes > 1
+    single = np.log(strength / echoes)
     allowed = np.full(single.shape[:1] + (n_channels, n_channels), np.log(AMPLITUDE_SPREAD))
     if amplitude_sigmas is not None:
         relative = np.stack([amplitude_sigmas[ch][index[:, ch]] for ch in range(n_channels)], axis=1) / np.maximum(amps, 1e-300)
@@ -169,16 +174,17 @@ def group_consistent(
     passed = passed[np.argsort(located.chi2[passed])].tolist()
     peaks_of = index.tolist()
     merged_of = merged.tolist()
+    echoes_of = echoes.astype(int).tolist()
     uses: list[dict[int, int]] = [{} for _ in range(n_channels)]  # peak -> groups holding it
     uses_merged: list[dict[int, bool]] = [{} for _ in range(n_channels)]
     chosen: list[int] = []
     for c in passed:
         held = [uses[ch].get(peak, 0) for ch, peak in enumerate(peaks_of[c])]
-        # a peak serves one group, or two when both see in it two merged echoes
-        if any(h > 1 or (h == 1 and not merged_of[c][ch]) for ch, h in enumerate(held)):
+        # a peak serves one group, or as many as the merged echoes all its groups see in it
+        if any(h >= echoes_of[c][ch] for ch, h in enumerate(held)):
             continue
-        if any(h == 1 for h in held) and not all(
-            uses_merged[ch].get(peak, False) for ch, peak in enumerate(peaks_of[c]) if held[ch] == 1
+        if any(h >= 1 for h in held) and not all(
+            uses_merged[ch].get(peak, False) for ch, peak in enumerate(peaks_of[c]) if held[ch] >= 1
         ):
             continue
         chosen.append(c)

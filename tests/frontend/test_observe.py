@@ -229,3 +229,23 @@ def test_noisy_channels_may_differ_more_in_amplitude():
         near = {w for w, angle, offset in (match(o, normals, offsets) for o in observations) if angle < 1.0 and abs(offset) < 0.01}
         seen += {0, 2} <= near  # x = 0 behind, y = 0 to the right
     assert seen >= 9
+
+
+def test_three_echoes_in_one_peak_are_all_resolved():
+    """A 3 m high room, the robot at half height and 1.5 m from a wall: the wall, floor and
+    ceiling echoes arrive together at the base microphones (one peak holds three). All three
+    must be observed exactly; their second-order images at 3 m are then behind them."""
+    room, pose = ShoeboxRoom([12.0, 7.0, 3.0]), Pose(4.0, 1.5, 1.5, 0.0)
+    rirs, _ = measured_rirs(room, pose)
+    observations = observe_walls(rirs, FS)
+    normals, offsets = true_walls(room, pose)
+    found = {}
+    for observation in observations:
+        wall, angle, offset = match(observation, normals, offsets)
+        if angle < 1.0 and abs(offset) < 0.01:
+            found[wall] = (angle, offset)
+    for wall in (2, 4, 5):  # y = 0, the floor, the ceiling
+        angle, offset = found[wall]
+        assert angle <= 0.05 and abs(offset) <= 1e-3
+    confident = [o for o in observations if o.first_order_confidence >= 0.5]
+    assert not any(abs(o.offset_m - 3.0) < 0.01 and abs(o.normal[2]) > 0.99 for o in confident)
