@@ -4,8 +4,9 @@ It keeps the wall on its right at 1.5 m with a proportional gain Kp = 0.1, drive
 0.3 m a step, and turns left when the wall ahead is nearer than 1.5 m. It reads the walls
 from the backend's current map (vertical planes only), steers along the followed wall's
 direction and turns by the angle to the next wall, so rooms that are not rectangles work
-too. It never commands a move that would bring it within 0.5 m of a mapped wall; with no wall
-known it creeps forward.
+too. A wall more than 3 m to the right is not followed: the robot keeps its heading until a
+wall ahead turns it. It never commands a move that would bring it within 0.5 m of a mapped
+wall; with no wall known it creeps forward.
 """
 
 from __future__ import annotations
@@ -24,13 +25,19 @@ class PlannerSettings:
     turn_distance_m: float = 1.5
     clearance_m: float = 0.5
     creep_m: float = 0.1
+    #: A wall further to the right than this is not followed: the robot keeps its heading
+    #: until a wall ahead turns it (thesis 3.3.1: "keep the robot moving in its current
+    #: direction"); steering at a far wall would turn it round on the spot.
+    right_search_m: float = 3.0
 
 
 THESIS_TEXT = PlannerSettings()
 THESIS_APPENDIX = PlannerSettings(right_distance_m=1.0, max_step_m=0.2, turn_distance_m=1.0)
-#: A wall counts as "on the right" or "ahead" when its normal, seen from the robot, lies
-#: within this angle of pointing left (+y) or back (-x).
-SECTOR_RAD = np.deg2rad(45.0)
+#: A wall counts as "on the right" when its normal, seen from the robot, lies within this
+#: angle of pointing left (+y), and "ahead" within the wider one of pointing back (-x): the
+#: sectors overlap, so a corner met at 45 degrees still has a wall ahead to turn along.
+RIGHT_SECTOR_RAD = np.deg2rad(45.0)
+AHEAD_SECTOR_RAD = np.deg2rad(60.0)
 VERTICAL_LIMIT = 0.3  # |n_z| of a wall, not the floor or ceiling
 
 
@@ -41,6 +48,18 @@ def _wrap(angle: float) -> float:
 def plan(pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT) -> tuple[float, float]:
     """The next move (forward_m, turn_rad) from `pose` (x, y, z, heading) given the mapped
     walls (rows nx, ny, nz, d in the world frame, normals into the room)."""
+    forward, turn = _follow(pose, walls, settings)
+    vertical = walls[np.abs(walls[:, 2]) < VERTICAL_LIMIT] if walls.size else np.zeros((0, 4))
+    blocking = _limiting_wall(pose, vertical, turn, settings)
+    if forward < 0.5 * settings.creep_m and blocking is not None:
+        # held up by a wall that is neither ahead nor on the right (grazed on the left, say):
+        # turn along it, with it on the right, and follow it from there
+        normal = vertical[blocking, :2]
+        return _safe(pose, vertical, settings.max_step_m, _wrap(np.arctan2(normal[1], normal[0]) - np.pi / 2 - pose[3]), settings)
+    return forward, turn
+
+
+def _follow(pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings) -> tuple[float, float]:
     heading = pose[3]
     vertical = walls[np.abs(walls[:, 2]) < VERTICAL_LIMIT] if walls.size else np.zeros((0, 4))
     if vertical.shape[0] == 0:
@@ -48,8 +67,10 @@ def plan(pose: NDArray[np.float64], walls: NDArray[np.float64], settings: Planne
     normals = vertical[:, :2] / np.linalg.norm(vertical[:, :2], axis=1, keepdims=True)
     distances = vertical[:, :3] @ pose[:3] + vertical[:, 3]
     bearing = np.array([_wrap(np.arctan2(n[1], n[0]) - heading) for n in normals])  # normal in the robot frame
-    right = np.flatnonzero(np.abs(np.array([_wrap(b - np.pi / 2) for b in bearing])) < SECTOR_RAD)
-    ahead = np.flatnonzero(np.abs(np.array([_wrap(b - np.pi) for b in bearing])) < SECTOR_RAD)
+    right = np.flatnonzero(
+        (np.abs(np.array([_wrap(b - np.pi / 2) for b in bearing])) < RIGHT_SECTOR_RAD) & (distances < settings.right_search_m)
+    )
+    ahead = np.flatnonzero(np.abs(np.array([_wrap(b - np.pi) for b in bearing])) < AHEAD_SECTOR_RAD)
     if ahead.size and distances[ahead].min() < settings.turn_distance_m:
         wall = ahead[np.argmin(distances[ahead])]
         # turn left until the wall ahead lies on the right: heading along it, normal to the left
@@ -62,6 +83,17 @@ def plan(pose: NDArray[np.float64], walls: NDArray[np.float64], settings: Planne
         turn = _wrap(along + np.arctan2(lateral, settings.max_step_m))
         return _safe(pose, vertical, settings.max_step_m, turn, settings)
     return _safe(pose, vertical, settings.max_step_m, 0.0, settings)
+
+
+def _limiting_wall(pose, walls, turn: float, settings: PlannerSettings) -> int | None:
+    """The wall that limits a move after `turn` most (the least travel to its clearance)."""
+    if walls.shape[0] == 0:
+        return None
+    heading = pose[3] + turn
+    closing = -(walls[:, :2] @ np.array([np.cos(heading), np.sin(heading)]))
+    gap = walls[:, :3] @ pose[:3] + walls[:, 3] - settings.clearance_m
+    travel = np.where(closing > 1e-9, np.maximum(gap, 0.0) / np.maximum(closing, 1e-9), np.inf)
+    return int(np.argmin(travel)) if np.isfinite(travel).any() else None
 
 
 def _safe(pose, walls, forward: float, turn: float, settings: PlannerSettings) -> tuple[float, float]:

@@ -6,6 +6,7 @@ import pytest
 
 from frontend import mls
 from frontend.array import DEFAULT_ARRAY
+from evaluation.scoring import perimeter_coverage
 from evaluation.simulated_world import SimulatedWorld
 from sim import OdometryNoise, Pose, ShoeboxRoom
 from slam.association import explained_as_image, mahalanobis2, mirror
@@ -90,7 +91,8 @@ def test_exploration_maps_the_six_planes_and_no_phantom():
 @pytest.mark.parametrize("seed", range(20))
 def test_planner_never_collides_nor_comes_within_half_a_metre(seed):
     """Random shoebox rooms (3 to 15 m sides), random start poses >= 1 m from the walls, 300
-    steps of the planner on the true walls (the map the backends converge to)."""
+    steps of the planner on the true walls (the map the backends converge to). Seed 19 used
+    to stall against the wall on its left."""
     rng = np.random.default_rng(seed)
     room = ShoeboxRoom(rng.uniform(3.0, 15.0, 3))
     start = Pose(*rng.uniform(1.0, room.dimensions - 1.0), rng.uniform(-np.pi, np.pi))
@@ -100,6 +102,23 @@ def test_planner_never_collides_nor_comes_within_half_a_metre(seed):
         pose = world.pose
         world.move(*plan(np.array([pose.x, pose.y, pose.z, pose.heading]), room.planes))
         assert min(world.pose.x, world.pose.y, *(room.dimensions[:2] - [world.pose.x, world.pose.y])) >= 0.5 - 1e-9
+    assert world.collisions == 0
+    # and it goes round: never stuck against a wall, never turning on the spot
+    assert perimeter_coverage(room.dimensions, np.array([[p.x, p.y] for p in world.truth])) >= 0.95
+
+
+@pytest.mark.parametrize("heading_deg", [-158.0, 0.0, 45.0, 100.0])
+def test_from_the_middle_of_a_large_room_the_robot_finds_a_wall_and_goes_round(heading_deg):
+    """No wall within 3 m on the right: it drives on until a wall ahead turns it, then
+    follows the walls round (it used to steer at the far wall and turn on the spot)."""
+    room = ShoeboxRoom([10.76, 10.97, 3.04])
+    world = SimulatedWorld(room, Pose(5.6, 5.4, 1.1, np.deg2rad(heading_deg)), DEFAULT_ARRAY, excitation=None,
+                           snr_db=None, odometry_noise=OdometryNoise(), rng=np.random.default_rng(0))
+    for _ in range(300):
+        pose = world.pose
+        world.move(*plan(np.array([pose.x, pose.y, pose.z, pose.heading]), room.planes))
+    truth = np.array([[p.x, p.y] for p in world.truth])
+    assert perimeter_coverage(room.dimensions, truth) >= 0.95
     assert world.collisions == 0
 
 
