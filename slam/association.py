@@ -71,6 +71,24 @@ def explained_as_image(
     return explained
 
 
+#: Planes whose normals lie this near (cosine) face the same way; the farther one of such a
+#: pair, by more than BEHIND_M, lies behind the nearer one.
+SAME_FACING_COSINE = np.cos(np.deg2rad(10.0))
+BEHIND_M = 0.05
+
+
+def behind_nearer(planes: list[NDArray[np.float64]] | NDArray[np.float64], position: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which planes (rows nx, ny, nz, d, normals into the room) lie behind a nearer plane
+    facing the same way, seen from `position`: in a convex room such a plane cannot be a
+    wall, so it explains no echo. (A phantom from two parallel walls explains the wall it
+    came from, with the other wall; the wall must not be taken for the phantom.)"""
+    p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
+    distance = p[:, :3] @ np.asarray(position, dtype=np.float64) + p[:, 3]
+    facing = (p[:, :3] @ p[:, :3].T) > SAME_FACING_COSINE
+    nearer = distance[None, :] < distance[:, None] - BEHIND_M  # [i, j]: j nearer than i
+    return np.any(facing & nearer, axis=1)
+
+
 #: Planes this far apart in normal (cosine) or offset (m) are not compared further.
 PREFILTER_COSINE = np.cos(np.deg2rad(30.0))
 PREFILTER_OFFSET_M = 1.5

@@ -2,23 +2,49 @@
 
 State: robot x, y, heading, then (alpha, d) per wall, the wall being cos(alpha) x +
 sin(alpha) y + d = 0 with its normal into the room. The floor and ceiling are not in the
-state (the robot keeps its height). A wall is added once CONFIRMATIONS consistent sightings
-from different poses agree on it, as in the factor graph.
+state (the robot keeps its height). As in the factor graph, a wall is added once
+CONFIRMATIONS consistent sightings from different poses agree on it and none of them is a
+higher-order image of walls already known, and a wall most of whose recent echoes turn out
+to be such images is taken out of the state again.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
 from frontend.observe import WallObservation
-from slam.association import CONFIRMATIONS, EXPLAINED_M, GATE_CHI2, MIN_BASELINE_M, explained_as_image
+from slam.association import CONFIRMATIONS, EXPLAINED_M, GATE_CHI2, MIN_BASELINE_M, behind_nearer, explained_as_image
 
 VERTICAL_LIMIT = 0.05  # walls only: their normals lie within 3 degrees of horizontal
 MIN_CONFIDENCE = 0.5
 MEASUREMENT_FLOOR = np.array([1e-3, 1e-3])  # rad, m
 TENTATIVE_GATE = np.array([0.05, 0.1])  # rad, m: sightings of one new wall agree this well
+#: Every this many steps, walls whose latest RETIRE_SAMPLE echoes are mostly (RETIRE_FRACTION)
+#: higher-order images of the other walls leave the state.
+RETIRE_STEPS = 10
+RETIRE_SAMPLE = 20
+RETIRE_FRACTION = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class _Echo:
+    """Where an echo's image source and the loudspeaker were (world frame), how sure."""
+
+    image: NDArray[np.float64]
+    source: NDArray[np.float64]
+    tolerance_m: float
+
+
+@dataclass(eq=False)
+class _Sighting:
+    step: int
+    world: NDArray[np.float64]  # (alpha, d) of the wall in the world
+    position: NDArray[np.float64]  # where the robot was (x, y)
+    echo: _Echo
 
 
 def _wrap(angle):
@@ -64,8 +90,16 @@ class EkfBackend:
         self._filter.x = np.array([[start[0]], [start[1]], [start[3]]])
         self._filter.P = np.eye(3) * 1e-12
         self._poses = [self._pose()]
-        self._tentative: list[list[tuple[int, NDArray[np.float64], NDArray[np.float64]]]] = []
-        self.accepted: list[tuple[int, NDArray[np.float64]]] = []
+        self._tentative: list[list[_Sighting]] = []
+        # per wall in the state: the observations that updated it (map points) and their echoes
+        self._accepted: list[list[tuple[int, NDArray[np.float64]]]] = []
+        self._echoes: list[list[_Echo]] = []
+
+    @property
+    def accepted(self) -> list[tuple[int, NDArray[np.float64]]]:
+        """Every observation that updated a wall still in the state: (pose index, wall point
+        in the robot frame), in order of the poses."""
+        return sorted((entry for entries in self._accepted for entry in entries), key=lambda entry: entry[0])
 
     def _pose(self) -> NDArray[np.float64]:
         x = self._filter.x[:, 0]
@@ -83,17 +117,21 @@ class EkfBackend:
             if observation.first_order_confidence < MIN_CONFIDENCE or abs(observation.normal[2]) > VERTICAL_LIMIT:
                 continue
             z, covariance = measurement(observation)
+            echo = self._echo(observation)
             best, best_d2 = None, GATE_CHI2
             for wall in range(self._walls):
                 d2 = self._mahalanobis2(wall, z, covariance)
                 if d2 < best_d2:
                     best, best_d2 = wall, d2
             if best is None:
-                if not self._explained(observation) and not self._duplicate(z):
-                    self._add_sighting(step, z, covariance)
+                if not self._explained(echo) and not self._duplicate(z):
+                    self._add_sighting(step, z, covariance, echo)
                 continue
             self._update(best, z, covariance)
-            self.accepted.append((step, observation.wall_point))
+            self._accepted[best].append((step, observation.wall_point))
+            self._echoes[best] = self._echoes[best][-(RETIRE_SAMPLE - 1) :] + [echo]
+        if step % RETIRE_STEPS == 0:
+            self._retire_phantoms()
         if odometry is not None:
             self._poses.append(self._pose())
         else:
@@ -154,14 +192,33 @@ class EkfBackend:
         c, s = np.cos(heading), np.sin(heading)
         return np.array([x + c * point[0] - s * point[1], y + s * point[0] + c * point[1], self._z + point[2]])
 
-    def _explained(self, observation: WallObservation) -> bool:
-        """A second- or third-order image of walls in the state is not a new wall."""
-        planes = list(self.walls())
-        if len(planes) < 2:
-            return False
+    def _echo(self, observation: WallObservation) -> _Echo:
         tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
-        source = self._world(np.array([0.15, 0.0, 0.0]))
-        return bool(explained_as_image(self._world(observation.virtual_source), source, planes, tolerance, max_order=3))
+        return _Echo(self._world(observation.virtual_source), self._world(np.array([0.15, 0.0, 0.0])), tolerance)
+
+    def _explained(self, echo: _Echo, planes: NDArray[np.float64] | None = None) -> bool:
+        """A second- or third-order image of walls (by default those in the state) is not a wall."""
+        planes = self.walls() if planes is None else planes
+        planes = planes[~behind_nearer(planes, self._pose()[:3])]
+        return bool(explained_as_image(echo.image, echo.source, planes, echo.tolerance_m, max_order=3))
+
+    def _retire_phantoms(self) -> None:
+        """Walls behind a nearer one first: they explain nothing (see `behind_nearer`)."""
+        order = np.argsort(~behind_nearer(self.walls(), self._pose()[:3]), kind="stable")
+        for echoes in [self._echoes[i] for i in order]:
+            wall = next(i for i, held in enumerate(self._echoes) if held is echoes)  # as others go
+            others = np.delete(self.walls(), wall, axis=0)
+            if echoes and sum(self._explained(e, others) for e in echoes) >= RETIRE_FRACTION * len(echoes):
+                self._remove(wall)
+
+    def _remove(self, wall: int) -> None:
+        """Take a wall out of the state (marginalising a landmark in an EKF drops its rows)."""
+        f = self._filter
+        keep = np.delete(np.arange(f.dim_x), [3 + 2 * wall, 4 + 2 * wall])
+        f.x, f.P, f.dim_x = f.x[keep], f.P[np.ix_(keep, keep)], keep.size
+        f._I = np.eye(keep.size)
+        f.F, f.Q = np.eye(keep.size), np.zeros((keep.size, keep.size))
+        del self._accepted[wall], self._echoes[wall]
 
     def _duplicate(self, z) -> bool:
         """Whether a wall in the state is already this near (it only missed the gate)."""
@@ -171,21 +228,25 @@ class EkfBackend:
         walls = self._filter.x[3:, 0].reshape(-1, 2)
         return bool(np.any((np.abs(_wrap(walls[:, 0] - alpha)) < TENTATIVE_GATE[0]) & (np.abs(walls[:, 1] - d) < 2 * TENTATIVE_GATE[1])))
 
-    def _add_sighting(self, step: int, z, covariance) -> None:
+    def _add_sighting(self, step: int, z, covariance, echo: _Echo) -> None:
         x, y, heading = self._filter.x[:3, 0]
         alpha = _wrap(z[0] + heading)
         world = np.array([alpha, z[1] - np.cos(alpha) * x - np.sin(alpha) * y])
-        position = np.array([x, y])
+        sighting = _Sighting(step, world, np.array([x, y]), echo)
         for sightings in self._tentative:
-            _, first, _ = sightings[0]
+            first = sightings[0].world
             if abs(_wrap(first[0] - world[0])) < TENTATIVE_GATE[0] and abs(first[1] - world[1]) < TENTATIVE_GATE[1]:
-                sightings.append((step, world, position))
-                spread = {tuple(np.round(p / MIN_BASELINE_M)) for _, _, p in sightings}
+                sightings.append(sighting)
+                spread = {tuple(np.round(s.position / MIN_BASELINE_M)) for s in sightings}
                 if len(spread) >= CONFIRMATIONS:
-                    self._augment(np.mean([w for _, w, _ in sightings], axis=0), covariance)
                     self._tentative = [t for t in self._tentative if t is not sightings]
+                    # a phantom after all if walls known since explain any of its echoes
+                    if not any(self._explained(s.echo) for s in sightings):
+                        self._augment(np.mean([s.world for s in sightings], axis=0), covariance)
+                        self._accepted.append([])
+                        self._echoes.append([s.echo for s in sightings])
                 return
-        self._tentative.append([(step, world, position)])
+        self._tentative.append([sighting])
 
     def _augment(self, world: NDArray[np.float64], covariance) -> None:
         f = self._filter

@@ -22,6 +22,7 @@ from slam.association import (
     TENTATIVE_STEPS,
     Sighting,
     candidates,
+    behind_nearer,
     explained_as_image,
     Tentative,
     distinct_poses,
@@ -172,8 +173,10 @@ class FactorGraphBackend:
     def _explained(self, sighting: Sighting, exclude: Tentative | None = None) -> bool:
         """Whether known planes explain the echo as a higher-order image: second order with
         the tentative planes too, third order with the confirmed ones."""
-        confirmed = [p.planeCoefficients() for p in self._planes.values()]
-        planes = confirmed + [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
+        position = self._poses[self._step].translation()
+        confirmed = np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
+        planes = np.vstack([confirmed, *[t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]])
+        confirmed, planes = confirmed[~behind_nearer(confirmed, position)], planes[~behind_nearer(planes, position)]
         v, s, tolerance = sighting.virtual_source, sighting.source, sighting.tolerance_m
         return bool(explained_as_image(v, s, planes, tolerance) or explained_as_image(v, s, confirmed, tolerance, max_order=3))
 
@@ -199,9 +202,14 @@ class FactorGraphBackend:
     def _retire_phantoms(self) -> None:
         """Drop a confirmed plane once most of its echoes turn out to be higher-order images of
         other confirmed planes (seen before those planes were known): its factors are
-        removed from iSAM2 and the landmark keeps only its weak prior."""
-        for key in list(self._planes):
-            others = [p.planeCoefficients() for k, p in self._planes.items() if k != key]
+        removed from iSAM2 and the landmark keeps only its weak prior. Planes behind a nearer
+        one are looked at first and explain nothing."""
+        position = self._poses[self._step].translation()
+        keys = list(self._planes)
+        behind = behind_nearer(np.array([self._planes[k].planeCoefficients() for k in keys]).reshape(-1, 4), position)
+        for key in [k for k, b in zip(keys, behind) if b] + [k for k, b in zip(keys, behind) if not b]:
+            others = np.array([p.planeCoefficients() for k, p in self._planes.items() if k != key]).reshape(-1, 4)
+            others = others[~behind_nearer(others, position)]
             sightings = self._sightings[key][-RETIRE_SAMPLE:]
             explained = explained_as_image(
                 np.array([s.virtual_source for s in sightings]), np.array([s.source for s in sightings]),

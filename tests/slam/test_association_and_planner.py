@@ -179,3 +179,38 @@ def test_the_ekf_confirms_a_wall_behind_an_unconfirmed_one():
     walls = backend.walls()
     assert walls.shape[0] == 1
     np.testing.assert_allclose(walls[0], south, atol=1e-6)
+
+
+WEST, EAST = np.array([1.0, 0.0, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0, 6.0])
+
+
+def _parallel_phantom(pose: Pose):
+    """The echo off both side walls: an image 2 L away, whose bisector plane (x = 7.5 here)
+    is parallel to them and stays put while the robot drives along them."""
+    from frontend.observe import WallObservation
+
+    source = DEFAULT_ARRAY.source
+    speaker = pose.position + pose.rotation @ source
+    image = pose.rotation.T @ (mirror(mirror(speaker, WEST), EAST) - pose.position)
+    normal = (source - image) / np.linalg.norm(source - image)
+    return WallObservation(normal, float(-normal @ (source + image) / 2), np.eye(3) * 1e-6, image, np.zeros(4))
+
+
+@pytest.mark.parametrize("backend_name", ["factor_graph", "ekf"])
+def test_a_phantom_confirmed_before_its_walls_is_taken_out(backend_name):
+    """Confirmed before the side walls are known, the phantom must go once they explain its
+    echoes, and the wall its echo came from must stay (it is explained by the phantom and the
+    other wall too, but the phantom lies behind that wall)."""
+    from slam.ekf import EkfBackend
+
+    start = (1.5, 1.0, 1.2, np.pi / 2)
+    backend = FactorGraphBackend(start) if backend_name == "factor_graph" else EkfBackend(start)
+    for k in range(31):
+        pose = Pose(1.5, 1.0 + 0.2 * k, 1.2, np.pi / 2)
+        seen = [_parallel_phantom(pose)] + ([_observation(WEST, pose), _observation(EAST, pose)] if k >= 4 else [])
+        backend.update(None if k == 0 else (0.2, 0.0), seen)
+    walls = backend.walls()
+    assert walls.shape[0] == 2
+    for truth in (WEST, EAST):
+        np.testing.assert_allclose(walls[np.argmax(walls[:, :3] @ truth[:3])], truth, atol=1e-5)
+    assert all(abs(point[0]) < 2.0 for _, point in backend.accepted)  # no map point 6 m away
