@@ -77,15 +77,22 @@ SAME_FACING_COSINE = np.cos(np.deg2rad(10.0))
 BEHIND_M = 0.05
 
 
-def behind_nearer(planes: list[NDArray[np.float64]] | NDArray[np.float64], position: NDArray[np.float64]) -> NDArray[np.bool_]:
+def behind_nearer(
+    planes: list[NDArray[np.float64]] | NDArray[np.float64],
+    position: NDArray[np.float64],
+    also: NDArray[np.float64] | None = None,
+) -> NDArray[np.bool_]:
     """Which planes (rows nx, ny, nz, d, normals into the room) lie behind a nearer plane
-    facing the same way, seen from `position`: in a convex room such a plane cannot be a
-    wall, so it explains no echo. (A phantom from two parallel walls explains the wall it
-    came from, with the other wall; the wall must not be taken for the phantom.)"""
+    facing the same way (among them and the plane `also`), seen from `position`: in a convex
+    room such a plane cannot be a wall, so it explains no echo. (A phantom from two parallel
+    walls explains the wall it came from, with the other wall; the wall must not be taken for
+    the phantom.)"""
     p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
-    distance = p[:, :3] @ np.asarray(position, dtype=np.float64) + p[:, 3]
-    facing = (p[:, :3] @ p[:, :3].T) > SAME_FACING_COSINE
-    nearer = distance[None, :] < distance[:, None] - BEHIND_M  # [i, j]: j nearer than i
+    q = p if also is None else np.vstack([p, np.asarray(also, dtype=np.float64).reshape(-1, 4)])
+    position = np.asarray(position, dtype=np.float64)
+    distance, nearer_distance = p[:, :3] @ position + p[:, 3], q[:, :3] @ position + q[:, 3]
+    facing = (p[:, :3] @ q[:, :3].T) > SAME_FACING_COSINE
+    nearer = nearer_distance[None, :] < distance[:, None] - BEHIND_M  # [i, j]: j nearer than i
     return np.any(facing & nearer, axis=1)
 
 

@@ -124,7 +124,7 @@ class EkfBackend:
                 if d2 < best_d2:
                     best, best_d2 = wall, d2
             if best is None:
-                if not self._explained(echo) and not self._duplicate(z):
+                if not self._explained(echo, self._world_wall(z)) and not self._duplicate(z):
                     self._add_sighting(step, z, covariance, echo)
                 continue
             self._update(best, z, covariance)
@@ -196,10 +196,18 @@ class EkfBackend:
         tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
         return _Echo(self._world(observation.virtual_source), self._world(np.array([0.15, 0.0, 0.0])), tolerance)
 
-    def _explained(self, echo: _Echo, planes: NDArray[np.float64] | None = None) -> bool:
-        """A second- or third-order image of walls (by default those in the state) is not a wall."""
+    def _world_wall(self, z) -> NDArray[np.float64]:
+        """(alpha, d) of a wall seen as z = (alpha_r, d_r), in the world."""
+        x, y, heading = self._filter.x[:3, 0]
+        alpha = _wrap(z[0] + heading)
+        return np.array([alpha, z[1] - np.cos(alpha) * x - np.sin(alpha) * y])
+
+    def _explained(self, echo: _Echo, wall: NDArray[np.float64], planes: NDArray[np.float64] | None = None) -> bool:
+        """A second- or third-order image of walls (by default those in the state) is not the
+        wall `wall` (alpha, d) it seems to come from."""
         planes = self.walls() if planes is None else planes
-        planes = planes[~behind_nearer(planes, self._pose()[:3])]
+        own = np.array([np.cos(wall[0]), np.sin(wall[0]), 0.0, wall[1]])
+        planes = planes[~behind_nearer(planes, self._pose()[:3], own)]
         return bool(explained_as_image(echo.image, echo.source, planes, echo.tolerance_m, max_order=3))
 
     def _retire_phantoms(self) -> None:
@@ -208,7 +216,8 @@ class EkfBackend:
         for echoes in [self._echoes[i] for i in order]:
             wall = next(i for i, held in enumerate(self._echoes) if held is echoes)  # as others go
             others = np.delete(self.walls(), wall, axis=0)
-            if echoes and sum(self._explained(e, others) for e in echoes) >= RETIRE_FRACTION * len(echoes):
+            own = self._filter.x[3 + 2 * wall : 5 + 2 * wall, 0]
+            if echoes and sum(self._explained(e, own, others) for e in echoes) >= RETIRE_FRACTION * len(echoes):
                 self._remove(wall)
 
     def _remove(self, wall: int) -> None:
@@ -229,10 +238,8 @@ class EkfBackend:
         return bool(np.any((np.abs(_wrap(walls[:, 0] - alpha)) < TENTATIVE_GATE[0]) & (np.abs(walls[:, 1] - d) < 2 * TENTATIVE_GATE[1])))
 
     def _add_sighting(self, step: int, z, covariance, echo: _Echo) -> None:
-        x, y, heading = self._filter.x[:3, 0]
-        alpha = _wrap(z[0] + heading)
-        world = np.array([alpha, z[1] - np.cos(alpha) * x - np.sin(alpha) * y])
-        sighting = _Sighting(step, world, np.array([x, y]), echo)
+        world = self._world_wall(z)
+        sighting = _Sighting(step, world, self._filter.x[:2, 0].copy(), echo)
         for sightings in self._tentative:
             first = sightings[0].world
             if abs(_wrap(first[0] - world[0])) < TENTATIVE_GATE[0] and abs(first[1] - world[1]) < TENTATIVE_GATE[1]:
@@ -240,9 +247,10 @@ class EkfBackend:
                 spread = {tuple(np.round(s.position / MIN_BASELINE_M)) for s in sightings}
                 if len(spread) >= CONFIRMATIONS:
                     self._tentative = [t for t in self._tentative if t is not sightings]
-                    # a phantom after all if walls known since explain any of its echoes
-                    if not any(self._explained(s.echo) for s in sightings):
-                        self._augment(np.mean([s.world for s in sightings], axis=0), covariance)
+                    # a phantom after all if walls known since explain most of its echoes
+                    mean = np.mean([s.world for s in sightings], axis=0)
+                    if sum(self._explained(s.echo, mean) for s in sightings) < RETIRE_FRACTION * len(sightings):
+                        self._augment(mean, covariance)
                         self._accepted.append([])
                         self._echoes.append([s.echo for s in sightings])
                 return

@@ -153,7 +153,8 @@ class FactorGraphBackend:
         if best is not None:
             self._add_sighting(graph, sighting, best)
             return
-        if self._explained(sighting):
+        world_plane = measured.transform(pose.inverse())
+        if self._explained(sighting, world_plane):
             return
         tentative_planes = np.array([t.world_plane.planeCoefficients() for t in self._tentative]).reshape(-1, 4)
         for index in candidates(tentative_planes, pose, measured):
@@ -162,21 +163,24 @@ class FactorGraphBackend:
                 tentative.sightings.append(sighting)
                 tentative.last_step = self._step
                 if distinct_poses(tentative.sightings, self._poses) >= CONFIRMATIONS:
-                    if any(self._explained(s, tentative) for s in tentative.sightings):
-                        self._tentative.remove(tentative)  # a phantom after all
+                    # a phantom after all if most of its echoes are images of planes known since
+                    explained = sum(self._explained(s, tentative.world_plane, tentative) for s in tentative.sightings)
+                    if explained >= RETIRE_FRACTION * len(tentative.sightings):
+                        self._tentative.remove(tentative)
                     else:
                         self._promote(tentative, graph, values)
                 return
-        world_plane = measured.transform(pose.inverse())
         self._tentative.append(Tentative(world_plane, [sighting], self._step))
 
-    def _explained(self, sighting: Sighting, exclude: Tentative | None = None) -> bool:
-        """Whether known planes explain the echo as a higher-order image: second order with
-        the tentative planes too, third order with the confirmed ones."""
+    def _explained(self, sighting: Sighting, plane: gtsam.OrientedPlane3, exclude: Tentative | None = None) -> bool:
+        """Whether known planes explain the echo, seen as `plane`, as a higher-order image:
+        second order with the tentative planes too, third order with the confirmed ones."""
         position = self._poses[self._step].translation()
+        own = plane.planeCoefficients()
         confirmed = np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
         planes = np.vstack([confirmed, *[t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]])
-        confirmed, planes = confirmed[~behind_nearer(confirmed, position)], planes[~behind_nearer(planes, position)]
+        confirmed = confirmed[~behind_nearer(confirmed, position, own)]
+        planes = planes[~behind_nearer(planes, position, own)]
         v, s, tolerance = sighting.virtual_source, sighting.source, sighting.tolerance_m
         return bool(explained_as_image(v, s, planes, tolerance) or explained_as_image(v, s, confirmed, tolerance, max_order=3))
 
@@ -209,7 +213,7 @@ class FactorGraphBackend:
         behind = behind_nearer(np.array([self._planes[k].planeCoefficients() for k in keys]).reshape(-1, 4), position)
         for key in [k for k, b in zip(keys, behind) if b] + [k for k, b in zip(keys, behind) if not b]:
             others = np.array([p.planeCoefficients() for k, p in self._planes.items() if k != key]).reshape(-1, 4)
-            others = others[~behind_nearer(others, position)]
+            others = others[~behind_nearer(others, position, self._planes[key].planeCoefficients())]
             sightings = self._sightings[key][-RETIRE_SAMPLE:]
             explained = explained_as_image(
                 np.array([s.virtual_source for s in sightings]), np.array([s.source for s in sightings]),

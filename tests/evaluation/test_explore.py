@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from evaluation.cli import main
-from evaluation.explore import Scenario, explore
+from evaluation.explore import Scenario, explore, run_exploration
 
 BACKEND_KEYS = {"map_rms_m", "reflector_points", "ate_rmse_m", "wall_offset_rmse_m", "wall_angle_rmse_deg",
                 "walls_found", "false_walls", "walls"}
@@ -104,3 +104,15 @@ def test_bad_input_is_one_line_and_exit_status_2(tmp_path, arguments, message):
 def test_unbuilt_commands_say_so(capsys):
     assert main(["sweep"]) == 0
     assert "not built yet" in capsys.readouterr().out
+
+
+def test_a_wall_the_robot_starts_near_is_mapped_before_it_gets_there():
+    """Found by random sweeps: 1 m from a wall, creeping at first, the wall's echoes came with
+    one that tentative phantoms happened to explain, and that one sighting dropped the wall;
+    the robot then drove into it. A wall is now dropped only if most of its echoes are
+    explained."""
+    scenario = Scenario(room=(3.5, 6.55, 5.22), start=(1.02, 2.35, 1.76), heading_deg=-140.27, steps=60,
+                        odometry_noise=(0.05, 5.0), mls_order=13, backend="factor-graph", seed=8)
+    report, _ = run_exploration(scenario)
+    assert report["planner"]["collisions"] == 0
+    assert report["planner"]["min_clearance_m"] >= 0.5 - 1e-9
