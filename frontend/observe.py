@@ -160,13 +160,24 @@ def _observe_thesis(h, fs, c, array):
     groups = group_lockstep(peak_lists)[1:]
     observations = []
     edge = float(np.linalg.norm(array.microphones[0] - array.microphones[1]))
+    # integer peaks: each range is off by a uniform rounding error of a sample, variance 1/12
+    range_variance = (c / fs) ** 2 / 12.0
     for group in groups:
-        virtual = locate_thesis(group * c / fs, edge)[None, :]
+        ranges = group * c / fs
+        virtual = locate_thesis(ranges, edge)[None, :]
         normal, offset = wall_thesis(virtual)
-        observations.append(
-            WallObservation(normal[0], float(offset[0]), np.eye(3) * (0.5 * c / fs) ** 2, virtual[0], group.astype(np.float64))
-        )
+        covariance = thesis_wall_point_covariance(ranges, edge, range_variance)
+        observations.append(WallObservation(normal[0], float(offset[0]), covariance, virtual[0], group.astype(np.float64)))
     return observations
+
+
+def thesis_wall_point_covariance(ranges_m: NDArray[np.float64], edge_m: float, range_variance: float) -> NDArray[np.float64]:
+    """Covariance (m^2) of the thesis's wall point, half its virtual source (d_r = d_v / 2),
+    from independent range errors of `range_variance` through the closed form (eqs. 3.6-3.8),
+    differentiated numerically."""
+    steps = np.eye(4) * 1e-6
+    jacobian = np.stack([(locate_thesis(ranges_m + e, edge_m) - locate_thesis(ranges_m - e, edge_m)) / 2e-6 for e in steps], axis=1)
+    return 0.25 * range_variance * jacobian @ jacobian.T
 
 
 def _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes):

@@ -249,3 +249,21 @@ def test_three_echoes_in_one_peak_are_all_resolved():
         assert angle <= 0.05 and abs(offset) <= 1e-3
     confident = [o for o in observations if o.first_order_confidence >= 0.5]
     assert not any(abs(o.offset_m - 3.0) < 0.01 and abs(o.normal[2]) > 0.99 for o in confident)
+
+
+def test_the_thesis_wall_point_covariance_by_monte_carlo():
+    """Integer peaks round every range by up to half a sample: the propagated covariance must
+    match the scatter of the closed form's wall point under that rounding noise."""
+    from frontend.localization import locate_thesis
+    from frontend.observe import thesis_wall_point_covariance
+
+    rng = np.random.default_rng(3)
+    microphones = transducers(Pose(0.0, 0.0, 0.0, 0.0)).microphones
+    edge = float(np.linalg.norm(microphones[0] - microphones[1]))
+    image = np.array([2.5, -1.2, 0.4])
+    ranges = np.linalg.norm(microphones - image, axis=1)
+    sample = C / FS
+    noisy = ranges + rng.uniform(-0.5, 0.5, (20000, 4)) * sample
+    points = locate_thesis(noisy, edge) / 2.0
+    predicted = thesis_wall_point_covariance(ranges, edge, sample**2 / 12.0)
+    assert np.linalg.norm(np.cov(points.T) - predicted) < 0.05 * np.linalg.norm(predicted)
