@@ -10,6 +10,7 @@ from pathlib import Path
 
 from frontend.errors import AcousticSlamError
 
+DEFAULT_START = (1.5, 1.5, 5.0)
 NOT_BUILT = {
     "record": "dataset recording (SOFA)",
     "evaluate": "offline evaluation of a recorded dataset",
@@ -37,22 +38,37 @@ def _floats(count: int):
     return parse
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults shown in --help, except where there is none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        return action.help if action.default is None else super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="acoustic-slam", description="A robot that maps a room by listening to its own echoes.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
-    explore = commands.add_parser("explore", help="online simulated exploration (no flags: the thesis scenario)")
-    explore.add_argument("--room", type=_floats(3), default=(10.0, 10.0, 10.0), metavar="L,W,H")
-    explore.add_argument("--start", type=_floats(3), default=(1.5, 1.5, 5.0), metavar="X,Y,Z")
-    explore.add_argument("--heading", type=float, default=0.0, metavar="DEG")
-    explore.add_argument("--steps", type=int, default=1000)
-    explore.add_argument("--excitation", choices=("mls", "ideal"), default="mls")
-    explore.add_argument("--mls-order", type=int, default=15)
-    explore.add_argument("--snr-db", type=float, default=None)
-    explore.add_argument("--odometry-noise", type=_floats(2), default=(0.0, 0.0), metavar="T,R")
-    explore.add_argument("--frontend", choices=("thesis", "default"), default="default")
-    explore.add_argument("--backend", choices=("factor-graph", "ekf", "dead-reckoning", "all"), default="all")
-    explore.add_argument("--seed", type=int, default=0)
-    explore.add_argument("--out", type=Path, default=None)
+    explore = commands.add_parser(
+        "explore", help="online simulated exploration (no flags: the thesis scenario)",
+        formatter_class=_Help,
+    )
+    explore.add_argument("--room", type=_floats(3), default=(10.0, 10.0, 10.0), metavar="L,W,H", help="shoebox room size (m)")
+    explore.add_argument("--start", type=_floats(3), default=DEFAULT_START, metavar="X,Y,Z",
+                         help="start of the array's base centre (m, from a room corner)")
+    explore.add_argument("--heading", type=float, default=0.0, metavar="DEG", help="start heading from +x (degrees)")
+    explore.add_argument("--steps", type=int, default=1000, help="measure-and-move steps")
+    explore.add_argument("--excitation", choices=("mls", "ideal"), default="mls",
+                         help="played signal: a maximum length sequence, or the ideal impulse (true RIRs)")
+    explore.add_argument("--mls-order", type=int, default=15, help="MLS order m: 2^m - 1 samples a period")
+    explore.add_argument("--snr-db", type=float, default=None, help="recording SNR (dB) (default: noiseless)")
+    explore.add_argument("--odometry-noise", type=_floats(2), default=(0.0, 0.0), metavar="T,R",
+                         help="odometry error per metre driven: T translation std (fraction), R heading std (degrees)")
+    explore.add_argument("--frontend", choices=("thesis", "default"), default="default",
+                         help="the thesis's echo processing, or this project's")
+    explore.add_argument("--backend", choices=("factor-graph", "ekf", "dead-reckoning", "all"), default="all",
+                         help="which backends run (the first steers the planner)")
+    explore.add_argument("--seed", type=int, default=0, help="random seed: a run is reproducible bit for bit")
+    explore.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<timestamp>)")
     for name, what in NOT_BUILT.items():
         commands.add_parser(name, help=f"{what} [not built yet]")
     return parser
@@ -69,8 +85,22 @@ def _explore(args: argparse.Namespace) -> int:
         backend=args.backend, seed=args.seed,
     )
     out = args.out or default_out_dir()
-    with tqdm(total=scenario.steps, desc="exploring", unit="step", file=sys.stderr) as bar:
-        report = explore(scenario, out, progress=lambda step: bar.update(1))
+    bars: list[tqdm] = []  # the bar appears with the first step done, so bad input shows no bar
+
+    def progress(step: int) -> None:
+        if not bars:
+            bars.append(tqdm(total=scenario.steps, desc="exploring", unit="step", file=sys.stderr))
+        bars[0].update(1)
+
+    try:
+        report = explore(scenario, out, progress=progress)
+    except AcousticSlamError as exc:
+        if "outside the room" in str(exc) and args.start == DEFAULT_START:
+            raise AcousticSlamError(f"{exc}; --start defaults to 1.5,1.5,5: give one inside the room") from None
+        raise
+    finally:
+        for bar in bars:
+            bar.close()
     print(_table(report))
     print(f"wrote {out / 'report.json'}")
     return 0

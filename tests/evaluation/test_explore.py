@@ -83,6 +83,7 @@ def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
     [
         (["--room", "5,0,3"], "room dimensions must be positive"),
         (["--start", "11,1,1"], "outside the room"),
+        (["--room", "5,5,3"], "--start defaults to"),
         (["--room", "a,b"], "comma-separated"),
         (["--steps", "0"], "--steps"),
         (["--snr-db", "nan"], "SNR"),
