@@ -87,6 +87,7 @@ def run_online(
     timings = StepTimings()
     observations_per_step = []
     odometry = None
+    command: tuple[float, float] | None = None
     for step in range(steps):
         began = time.perf_counter()
         recording = world.measure()
@@ -103,7 +104,9 @@ def run_online(
         for backend in backends:
             backend.update(odometry, observations)
         updated = time.perf_counter()
-        command = plan(backends[0].current_pose(), backends[0].walls(), settings)
+        # a move the odometry says fell well short ran into something the map does not hold
+        blocked = command is not None and odometry is not None and command[0] > 0 and odometry[0] < 0.5 * command[0]
+        command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked)
         planned = time.perf_counter()
         odometry = world.move(*command)
         moved = time.perf_counter()

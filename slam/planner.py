@@ -6,7 +6,8 @@ from the backend's current map (vertical planes only), steers along the followed
 direction and turns by the angle to the next wall, so rooms that are not rectangles work
 too. A wall more than 3 m to the right is not followed: the robot keeps its heading until a
 wall ahead turns it. It never commands a move that would bring it within 0.5 m of a mapped
-wall; with no wall known it creeps forward.
+wall; with no wall known it creeps forward, and when a move falls short (the odometry says
+so: a bump into something unmapped) it turns left on the spot.
 """
 
 from __future__ import annotations
@@ -45,9 +46,14 @@ def _wrap(angle: float) -> float:
     return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
-def plan(pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT) -> tuple[float, float]:
+def plan(
+    pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT, *, blocked: bool = False
+) -> tuple[float, float]:
     """The next move (forward_m, turn_rad) from `pose` (x, y, z, heading) given the mapped
-    walls (rows nx, ny, nz, d in the world frame, normals into the room)."""
+    walls (rows nx, ny, nz, d in the world frame, normals into the room). `blocked`: the last
+    move fell short (a bump the map does not explain); then the robot turns left on the spot."""
+    if blocked:
+        return 0.0, np.pi / 2
     forward, turn = _follow(pose, walls, settings)
     vertical = walls[np.abs(walls[:, 2]) < VERTICAL_LIMIT] if walls.size else np.zeros((0, 4))
     blocking = _limiting_wall(pose, vertical, turn, settings)

@@ -117,3 +117,12 @@ def test_a_wall_the_robot_starts_near_is_mapped_before_it_gets_there():
     report, _ = run_exploration(scenario)
     assert report["planner"]["collisions"] == 0
     assert report["planner"]["min_clearance_m"] >= 0.5 - 1e-9
+
+
+def test_a_robot_that_hears_nothing_turns_away_from_what_it_bumps_into():
+    """At 0 dB no echo is heard and no wall is mapped: the robot creeps, and a move the
+    odometry says fell short makes it turn instead of pushing into the wall step after step."""
+    scenario = Scenario(room=(5.0, 4.0, 3.0), start=(2.0, 2.0, 1.5), steps=150, snr_db=0.0, backend="factor-graph", seed=1)
+    report, _ = run_exploration(scenario)
+    assert report["backends"]["factor_graph"]["walls_found"] == 0
+    assert report["planner"]["collisions"] <= 10  # 122 before
