@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import L, X
+from gtsam.symbol_shorthand import L, W, X
 from numpy.typing import NDArray
 
 from frontend.array import DEFAULT_ARRAY
@@ -32,7 +32,7 @@ from slam.association import (
 )
 from slam.geometry import odometry_sigmas, plane_covariance, plane_from_wall_point, planar_pose, relative_motion
 from slam.incremental import FixedLagSolver, IncrementalSolver, Isam2Solver
-from slam.plane_factor import plane_factor, plane_prior
+from slam.plane_factor import anchored_plane_factor, plane_prior
 
 HUBER_K = 1.345
 #: Observations the frontend is less sure of than this are not used.
@@ -42,6 +42,7 @@ LANDMARK_PRIOR_SIGMAS = np.array([1.0, 1.0, 10.0])
 #: Least uncertainty of one observation (two normal coordinates in rad, d in m).
 COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
 PLANE_REFRESH_STEPS = 10
+WORLD = W(0)
 DEFAULT_LAG_STEPS = 200
 #: The current pose's marginal covariance is computed this often; between, it is predicted.
 COVARIANCE_REFRESH_STEPS = 5
@@ -85,6 +86,11 @@ class FactorGraphBackend:
         self._owners.append(None)
         values = gtsam.Values()
         values.insert(X(0), self._poses[0])
+        # the frame the planes are held in: the factors' anchor pose, fixed at the world origin
+        # (a variable, so the fixed-lag smoother keeps it with the planes)
+        graph.add(gtsam.PriorFactorPose3(WORLD, gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
+        self._owners.append(None)
+        values.insert(WORLD, gtsam.Pose3())
         self._pending: tuple[gtsam.NonlinearFactorGraph, gtsam.Values] | None = (graph, values)
         self._pose_covariance = np.diag(PRIOR_SIGMAS**2)
         self._predictions: dict[int, tuple[gtsam.OrientedPlane3, NDArray[np.float64]]] = {}
@@ -111,7 +117,7 @@ class FactorGraphBackend:
             if observation.first_order_confidence >= MIN_CONFIDENCE:
                 self._associate(observation, graph, values, spread)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
-        new_indices = self._solver.update(graph, values, [L(key) for key in self._planes], self._step)
+        new_indices = self._solver.update(graph, values, [WORLD] + [L(key) for key in self._planes], self._step)
         for owner, index in zip(self._owners, new_indices):
             if owner is not None:
                 self._factor_indices[owner].append(index)
@@ -221,7 +227,7 @@ class FactorGraphBackend:
             )
             if np.count_nonzero(explained) >= RETIRE_FRACTION * len(sightings):
                 del self._planes[key], self._sightings[key]
-                self._solver.remove(self._factor_indices.pop(key), [L(k) for k in self._planes], self._step)
+                self._solver.remove(self._factor_indices.pop(key), [WORLD] + [L(k) for k in self._planes], self._step)
 
     @property
     def accepted(self) -> list[tuple[int, NDArray[np.float64]]]:
@@ -231,10 +237,10 @@ class FactorGraphBackend:
         return sorted(entries, key=lambda entry: entry[0])
 
     @staticmethod
-    def _factor(measured: gtsam.OrientedPlane3, covariance, pose_index: int, key: int) -> gtsam.CustomFactor:
+    def _factor(measured: gtsam.OrientedPlane3, covariance, pose_index: int, key: int) -> gtsam.NonlinearFactor:
         gaussian = gtsam.noiseModel.Gaussian.Covariance(covariance + np.eye(3) * 1e-12)
         robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gaussian)
-        return plane_factor(measured.planeCoefficients(), robust, X(pose_index), L(key))
+        return anchored_plane_factor(measured, robust, X(pose_index), WORLD, L(key))
 
     def _read_back(self) -> None:
         """Planes, and the poses still being smoothed, from the whole current estimate."""

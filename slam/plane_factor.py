@@ -1,40 +1,27 @@
-"""A plane observation factor that takes a robust noise model (GTSAM 4.3).
+"""Plane factors that take a robust noise model (GTSAM 4.3).
 
-GTSAM's OrientedPlane3Factor only accepts Gaussian noise models, so this CustomFactor
-reproduces its error, plane.transform(pose).errorVector(measured), and chains the analytic
-Jacobians that OrientedPlane3.transform and errorVector return; any noise model, Huber or
-Cauchy included, can then down-weight a wrong echo.
+GTSAM's OrientedPlane3Factor only accepts Gaussian noise models. An observation's factor is
+gtsam_unstable's LocalOrientedPlane3Factor (C++, any noise model, Huber or Cauchy included, so
+a wrong echo can be down-weighted), with its anchor pose held at the world origin: its error is
+measured.errorVector(predicted), in the tangent basis of the measured plane, the basis the
+observation's covariance is given in. A weak prior on a plane landmark, which GTSAM's Python
+API lacks, is a CustomFactor.
 """
 
 from __future__ import annotations
 
 import gtsam
+import gtsam_unstable
 import numpy as np
-from numpy.typing import NDArray
 
 
-def plane_factor(
-    measured: NDArray[np.float64], noise: gtsam.noiseModel.Base, pose_key: int, plane_key: int
-) -> gtsam.CustomFactor:
-    """Factor between a Pose3 and an OrientedPlane3 landmark (world frame) for a plane
-    `measured` = (nx, ny, nz, d) seen in the pose's frame; error of dimension 3."""
-    measured_plane = gtsam.OrientedPlane3(np.asarray(measured, dtype=np.float64))
-
-    def error(factor: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
-        pose = values.atPose3(factor.keys()[0])
-        plane = values.atOrientedPlane3(factor.keys()[1])
-        if jacobians is None:
-            return plane.transform(pose).errorVector(measured_plane)
-        d_plane = np.zeros((3, 3), order="F")
-        d_pose = np.zeros((3, 6), order="F")
-        predicted = plane.transform(pose, d_plane, d_pose)
-        d_error = np.zeros((3, 3), order="F")
-        residual = predicted.errorVector(measured_plane, d_error, np.zeros((3, 3), order="F"))
-        jacobians[0] = d_error @ d_pose
-        jacobians[1] = d_error @ d_plane
-        return residual
-
-    return gtsam.CustomFactor(noise, [pose_key, plane_key], error)
+def anchored_plane_factor(
+    measured: gtsam.OrientedPlane3, noise: gtsam.noiseModel.Base, pose_key: int, anchor_key: int, plane_key: int
+) -> gtsam.NonlinearFactor:
+    """Factor between a Pose3, the anchor Pose3 whose frame the plane landmark is held in,
+    and the OrientedPlane3 landmark, for a plane `measured` in the pose's frame; error of
+    dimension 3."""
+    return gtsam_unstable.LocalOrientedPlane3Factor(measured, noise, pose_key, anchor_key, plane_key)
 
 
 def plane_prior(prior: gtsam.OrientedPlane3, noise: gtsam.noiseModel.Base, plane_key: int) -> gtsam.CustomFactor:
