@@ -71,6 +71,12 @@ def explained_as_image(
     return explained
 
 
+#: A plane most (this fraction) of whose latest RETIRE_SAMPLE echoes known planes explain as
+#: higher-order images is a phantom: it is not confirmed, or it is retired.
+RETIRE_FRACTION = 0.5
+RETIRE_SAMPLE = 20
+
+
 #: Planes whose normals lie this near (cosine) face the same way; the farther one of such a
 #: pair, by more than BEHIND_M, lies behind the nearer one.
 SAME_FACING_COSINE = np.cos(np.deg2rad(10.0))

@@ -16,18 +16,26 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
+from frontend.array import DEFAULT_ARRAY
 from frontend.observe import WallObservation
-from slam.association import CONFIRMATIONS, EXPLAINED_M, GATE_CHI2, MIN_BASELINE_M, behind_nearer, explained_as_image
+from slam.association import (
+    CONFIRMATIONS,
+    EXPLAINED_M,
+    GATE_CHI2,
+    MIN_BASELINE_M,
+    RETIRE_FRACTION,
+    RETIRE_SAMPLE,
+    behind_nearer,
+    explained_as_image,
+)
 
 VERTICAL_LIMIT = 0.05  # walls only: their normals lie within 3 degrees of horizontal
 MIN_CONFIDENCE = 0.5
 MEASUREMENT_FLOOR = np.array([1e-3, 1e-3])  # rad, m
 TENTATIVE_GATE = np.array([0.05, 0.1])  # rad, m: sightings of one new wall agree this well
-#: Every this many steps, walls whose latest RETIRE_SAMPLE echoes are mostly (RETIRE_FRACTION)
-#: higher-order images of the other walls leave the state.
+#: Every this many steps, walls whose latest echoes are mostly higher-order images of the
+#: other walls leave the state (RETIRE_SAMPLE, RETIRE_FRACTION).
 RETIRE_STEPS = 10
-RETIRE_SAMPLE = 20
-RETIRE_FRACTION = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -194,7 +202,7 @@ class EkfBackend:
 
     def _echo(self, observation: WallObservation) -> _Echo:
         tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))))
-        return _Echo(self._world(observation.virtual_source), self._world(np.array([0.15, 0.0, 0.0])), tolerance)
+        return _Echo(self._world(observation.virtual_source), self._world(DEFAULT_ARRAY.source), tolerance)
 
     def _world_wall(self, z) -> NDArray[np.float64]:
         """(alpha, d) of a wall seen as z = (alpha_r, d_r), in the world."""

@@ -19,6 +19,8 @@ from slam.association import (
     CONFIRMATIONS,
     EXPLAINED_M,
     GATE_CHI2,
+    RETIRE_FRACTION,
+    RETIRE_SAMPLE,
     TENTATIVE_STEPS,
     Sighting,
     candidates,
@@ -46,10 +48,6 @@ WORLD = W(0)
 DEFAULT_LAG_STEPS = 200
 #: The current pose's marginal covariance is computed this often; between, it is predicted.
 COVARIANCE_REFRESH_STEPS = 5
-#: A confirmed plane this many of whose echoes two other planes explain is a phantom.
-RETIRE_FRACTION = 0.5
-#: How many of a plane's latest echoes that test looks at.
-RETIRE_SAMPLE = 20
 
 
 class FactorGraphBackend:
@@ -147,9 +145,7 @@ class FactorGraphBackend:
         )
         keys = list(self._planes)
         best, best_d2 = None, GATE_CHI2
-        if self._plane_rows is None:
-            self._plane_rows = np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
-        for index in candidates(self._plane_rows, pose, measured):
+        for index in candidates(self._confirmed_rows(), pose, measured):
             key = keys[index]
             if key not in self._predictions:
                 self._predictions[key] = predict(self._planes[key], pose)
@@ -183,12 +179,19 @@ class FactorGraphBackend:
         second order with the tentative planes too, third order with the confirmed ones."""
         position = self._poses[self._step].translation()
         own = plane.planeCoefficients()
-        confirmed = np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
+        confirmed = self._confirmed_rows()
         planes = np.vstack([confirmed, *[t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]])
         confirmed = confirmed[~behind_nearer(confirmed, position, own)]
         planes = planes[~behind_nearer(planes, position, own)]
         v, s, tolerance = sighting.virtual_source, sighting.source, sighting.tolerance_m
         return bool(explained_as_image(v, s, planes, tolerance) or explained_as_image(v, s, confirmed, tolerance, max_order=3))
+
+    def _confirmed_rows(self) -> NDArray[np.float64]:
+        """The confirmed planes as rows (nx, ny, nz, d), in the order of `self._planes`; made
+        once a step and again when the planes change."""
+        if self._plane_rows is None:
+            self._plane_rows = np.array([p.planeCoefficients() for p in self._planes.values()]).reshape(-1, 4)
+        return self._plane_rows
 
     def _promote(self, tentative: Tentative, graph, values) -> None:
         key = self._next_key
@@ -215,9 +218,8 @@ class FactorGraphBackend:
         removed from iSAM2 and the landmark keeps only its weak prior. Planes behind a nearer
         one are looked at first and explain nothing."""
         position = self._poses[self._step].translation()
-        keys = list(self._planes)
-        behind = behind_nearer(np.array([self._planes[k].planeCoefficients() for k in keys]).reshape(-1, 4), position)
-        for key in [k for k, b in zip(keys, behind) if b] + [k for k, b in zip(keys, behind) if not b]:
+        behind = dict(zip(self._planes, behind_nearer(self._confirmed_rows(), position)))
+        for key in sorted(self._planes, key=lambda k: not behind[k]):  # stable: behind ones first
             others = np.array([p.planeCoefficients() for k, p in self._planes.items() if k != key]).reshape(-1, 4)
             others = others[~behind_nearer(others, position, self._planes[key].planeCoefficients())]
             sightings = self._sightings[key][-RETIRE_SAMPLE:]
@@ -227,6 +229,7 @@ class FactorGraphBackend:
             )
             if np.count_nonzero(explained) >= RETIRE_FRACTION * len(sightings):
                 del self._planes[key], self._sightings[key]
+                self._plane_rows = None
                 self._solver.remove(self._factor_indices.pop(key), [WORLD] + [L(k) for k in self._planes], self._step)
 
     @property
@@ -247,6 +250,7 @@ class FactorGraphBackend:
         estimate = self._solver.estimate()
         for key in self._planes:
             self._planes[key] = estimate.atOrientedPlane3(L(key))
+        self._plane_rows = None
         for k in range(self._solver.smoothed_since(self._step), self._step + 1):
             if estimate.exists(X(k)):
                 self._poses[k] = estimate.atPose3(X(k))
