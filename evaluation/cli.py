@@ -96,7 +96,8 @@ def _explore(args: argparse.Namespace) -> int:
         report = explore(scenario, out, progress=progress)
     except AcousticSlamError as exc:
         if "outside the room" in str(exc) and args.start == DEFAULT_START:
-            raise AcousticSlamError(f"{exc}; --start defaults to 1.5,1.5,5: give one inside the room") from None
+            default = ",".join(f"{v:g}" for v in DEFAULT_START)
+            raise AcousticSlamError(f"{exc}; --start defaults to {default}: give one inside the room") from None
         raise
     finally:
         for bar in bars:

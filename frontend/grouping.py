@@ -173,7 +173,6 @@ def group_consistent(
     passed = np.flatnonzero((located.chi2 <= chi2_gate) & consistent)
     passed = passed[np.argsort(located.chi2[passed])].tolist()
     peaks_of = index.tolist()
-    merged_of = merged.tolist()
     echoes_of = echoes.astype(int).tolist()
     uses: list[dict[int, int]] = [{} for _ in range(n_channels)]  # peak -> groups holding it
     uses_merged: list[dict[int, bool]] = [{} for _ in range(n_channels)]
@@ -190,7 +189,7 @@ def group_consistent(
         chosen.append(c)
         for ch, peak in enumerate(peaks_of[c]):
             uses[ch][peak] = held[ch] + 1
-            uses_merged[ch][peak] = merged_of[c][ch]
+            uses_merged[ch][peak] = echoes_of[c][ch] > 1
     order = np.array(chosen, dtype=np.int64)
     order = order[np.argsort(times[order].mean(axis=1))] if order.size else order
     result = Located(located.positions[order], located.covariances[order], located.chi2[order])
