@@ -59,7 +59,7 @@ def fit_planes_to_points(points: NDArray[np.float64], true: NDArray[np.float64])
         if group.shape[0] < MIN_POINTS_FOR_PLANE:
             continue
         centre = group.mean(axis=0)
-        normal = np.linalg.svd(group - centre)[2][-1]
+        normal = np.linalg.svd(group - centre, full_matrices=False)[2][-1]
         if normal @ true[wall, :3] < 0:
             normal = -normal
         planes.append([*normal, -normal @ centre])

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 GAUSS_NEWTON_ITERATIONS = 4
@@ -77,23 +78,58 @@ def locate(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike
     design = 2.0 * (mics[1:] - mics[0])  # (M-1, 3)
     rhs = (np.sum(mics[1:] ** 2, axis=1) - np.sum(mics[0] ** 2))[None, :] - (r[:, 1:] ** 2 - r[:, :1] ** 2)
     position = np.linalg.lstsq(design, rhs.T, rcond=None)[0].T  # (G, 3)
-    for _ in range(GAUSS_NEWTON_ITERATIONS):
-        position, jacobian, residual = _gauss_newton_step(position, mics, r, weights)
-    _, jacobian, residual = _gauss_newton_step(position, mics, r, weights, step=False)
-    information = np.matmul(np.swapaxes(jacobian * weights[..., None], 1, 2), jacobian)
-    covariances = np.linalg.inv(information)
-    chi2 = np.sum(weights * residual**2, axis=1)
+    position, covariances, chi2 = _gauss_newton(np.ascontiguousarray(position), mics, r, np.ascontiguousarray(weights))
     return Located(positions=position, covariances=covariances, chi2=chi2)
 
 
-def _gauss_newton_step(position, mics, ranges, weights, step=True):
-    offset = position[:, None, :] - mics[None, :, :]  # (G, M, 3)
-    predicted = np.linalg.norm(offset, axis=-1)
-    jacobian = offset / np.maximum(predicted, 1e-12)[..., None]
-    residual = ranges - predicted
-    if not step:
-        return position, jacobian, residual
-    weighted = np.swapaxes(jacobian * weights[..., None], 1, 2)  # (G, 3, M)
-    normal = np.matmul(weighted, jacobian)
-    gradient = np.matmul(weighted, residual[..., None])[..., 0]
-    return position + np.linalg.solve(normal, gradient[..., None])[..., 0], jacobian, residual
+@njit(cache=True)
+def _gauss_newton(start, mics, ranges, weights):
+    """GAUSS_NEWTON_ITERATIONS weighted Gauss-Newton steps on each group's ranges from its
+    start, then the position covariance (the inverse information) and the chi-square."""
+    n_groups, n_mics = ranges.shape
+    positions, covariances, chi2 = start.copy(), np.empty((n_groups, 3, 3)), np.empty(n_groups)
+    information, gradient, covariance, row = np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3)
+    for g in range(n_groups):
+        for iteration in range(GAUSS_NEWTON_ITERATIONS + 1):
+            information[:] = 0.0
+            gradient[:] = 0.0
+            chi2[g] = 0.0
+            for i in range(n_mics):
+                for r in range(3):
+                    row[r] = positions[g, r] - mics[i, r]
+                predicted = np.sqrt(row[0] * row[0] + row[1] * row[1] + row[2] * row[2])
+                for r in range(3):
+                    row[r] /= max(predicted, 1e-12)  # d(range)/d(position)
+                residual = ranges[g, i] - predicted
+                w = weights[g, i]
+                chi2[g] += w * residual * residual
+                for r in range(3):
+                    gradient[r] += w * row[r] * residual
+                    for c in range(3):
+                        information[r, c] += w * row[r] * row[c]
+            _invert3(information, covariance)
+            if iteration == GAUSS_NEWTON_ITERATIONS:
+                break
+            for r in range(3):
+                positions[g, r] += covariance[r, 0] * gradient[0] + covariance[r, 1] * gradient[1] + covariance[r, 2] * gradient[2]
+        for r in range(3):  # element by element: a slice assignment here takes seconds to compile
+            for c in range(3):
+                covariances[g, r, c] = covariance[r, c]
+    return positions, covariances, chi2
+
+
+@njit(cache=True)
+def _invert3(m, inverse):
+    """`inverse` := the inverse of the 3 x 3 matrix `m`, by its adjugate (no LAPACK call and
+    no allocation for so small a matrix)."""
+    inverse[0, 0] = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    inverse[0, 1] = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
+    inverse[0, 2] = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
+    inverse[1, 0] = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    inverse[1, 1] = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
+    inverse[1, 2] = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
+    inverse[2, 0] = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    inverse[2, 1] = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
+    inverse[2, 2] = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    determinant = m[0, 0] * inverse[0, 0] + m[0, 1] * inverse[1, 0] + m[0, 2] * inverse[2, 0]
+    inverse /= determinant

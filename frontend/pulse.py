@@ -9,7 +9,8 @@ bias a parabola has on such a peak. Arrivals closer than a pulse width are fitte
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
 
 HALF_WIDTH = 2
 OFFSETS = np.arange(-HALF_WIDTH, HALF_WIDTH + 1)
@@ -23,37 +24,68 @@ MAX_STEP_SAMPLES = 0.3
 AMBIGUOUS_FRACTION = 0.3
 
 
-def sinc_and_slope(x: NDArray[np.float64], bandwidth: float | NDArray[np.float64]):
-    """sinc(B x) and its derivative with respect to x."""
+@njit(cache=True)
+def _sinc_at(x: float, bandwidth: float) -> tuple[float, float]:
+    """sinc(B x) and its derivative with respect to x, at one point."""
     pu = np.pi * bandwidth * x
-    pu = np.where(pu == 0.0, 1e-12, pu)  # sinc(0) = 1, slope 0, to 1e-24
+    if pu == 0.0:
+        pu = 1e-12  # sinc(0) = 1, slope 0, to 1e-24
     value = np.sin(pu) / pu
-    return value, (np.pi * bandwidth) * ((np.cos(pu) - value) / pu)
+    return value, np.pi * bandwidth * ((np.cos(pu) - value) / pu)
 
 
+@njit(cache=True)
+def _sinc_flat(x, bandwidth):
+    value, slope = np.empty_like(x), np.empty_like(x)
+    for i in range(x.size):
+        value[i], slope[i] = _sinc_at(x[i], bandwidth[i])
+    return value, slope
+
+
+def sinc_and_slope(x: ArrayLike, bandwidth: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """sinc(B x) and its derivative with respect to x, broadcast over `x` and `bandwidth`."""
+    xs, bs = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(bandwidth, dtype=np.float64))
+    value, slope = _sinc_flat(np.ascontiguousarray(xs).reshape(-1), np.ascontiguousarray(bs).reshape(-1))
+    return value.reshape(xs.shape), slope.reshape(xs.shape)
+
+
+@njit(cache=True)
 def _fit_on_centres(rir, tau, centres, bandwidth):
     """Gauss-Newton for (A, tau) of every pulse on the 5 samples around its centre, tau kept
-    within half a sample of the centre, A profiled out. Returns tau, A, residual sum."""
-    k = centres[:, None] + OFFSETS[None, :]
-    samples = rir[k]
-    k = k.astype(np.float64)
-    bandwidth = np.asarray(bandwidth, dtype=np.float64).reshape(-1, 1) if np.ndim(bandwidth) else bandwidth
-    low, high = centres - 0.5, centres + 0.5
-    tau = np.clip(tau, low, high)
-    for _ in range(GAUSS_NEWTON_ITERATIONS):
-        g, slope = sinc_and_slope(k - tau[:, None], bandwidth)
-        gg = (g * g).sum(axis=1)
-        amplitude = (samples * g).sum(axis=1) / gg
-        residual = samples - amplitude[:, None] * g
-        # d(model)/d(tau) = -A g'; with A profiled out, project g out of it
-        d_tau = slope * amplitude[:, None]
-        d_tau -= ((d_tau * g).sum(axis=1) / gg)[:, None] * g
-        step = -(d_tau * residual).sum(axis=1) / np.maximum((d_tau * d_tau).sum(axis=1), 1e-300)
-        tau = np.clip(tau + np.clip(step, -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES), low, high)
-    g, _ = sinc_and_slope(k - tau[:, None], bandwidth)
-    amplitude = (samples * g).sum(axis=1) / (g * g).sum(axis=1)
-    residual = samples - amplitude[:, None] * g
-    return tau, amplitude, (residual * residual).sum(axis=1)
+    within half a sample of the centre, A profiled out. Returns tau, A, residual sum.
+    (Scalar loops throughout: they compile in a fraction of the time array expressions take.)"""
+    n, width = tau.size, 2 * HALF_WIDTH + 1
+    fitted_tau, fitted_amplitude, fitted_cost = np.empty(n), np.empty(n), np.empty(n)
+    g, slope = np.empty(width), np.empty(width)
+    for p in range(n):
+        first, b = centres[p] - HALF_WIDTH, bandwidth[p]
+        low, high = centres[p] - 0.5, centres[p] + 0.5
+        t = min(max(tau[p], low), high)
+        for iteration in range(GAUSS_NEWTON_ITERATIONS + 1):
+            gg, gs = 0.0, 0.0
+            for j in range(width):
+                g[j], slope[j] = _sinc_at(first + j - t, b)
+                gg += g[j] * g[j]
+                gs += g[j] * rir[first + j]
+            amplitude = gs / gg
+            if iteration == GAUSS_NEWTON_ITERATIONS:
+                break
+            # d(model)/d(tau) = -A g'; with A profiled out, project g out of it
+            dg = 0.0
+            for j in range(width):
+                dg += amplitude * slope[j] * g[j]
+            numerator, denominator = 0.0, 0.0
+            for j in range(width):
+                d_tau = amplitude * slope[j] - dg / gg * g[j]
+                numerator += d_tau * (rir[first + j] - amplitude * g[j])
+                denominator += d_tau * d_tau
+            step = -numerator / max(denominator, 1e-300)
+            t = min(max(t + min(max(step, -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES), low), high)
+        cost = 0.0
+        for j in range(width):
+            cost += (rir[first + j] - amplitude * g[j]) ** 2
+        fitted_tau[p], fitted_amplitude[p], fitted_cost[p] = t, amplitude, cost
+    return fitted_tau, fitted_amplitude, fitted_cost
 
 
 def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], bandwidth):
@@ -67,11 +99,13 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
     centre = np.rint(initial_tau).astype(np.int64)
     doubtful = np.flatnonzero(np.abs(initial_tau - centre) > AMBIGUOUS_FRACTION)
     other = centre[doubtful] + np.where(initial_tau[doubtful] > centre[doubtful], 1, -1)
-    if np.ndim(bandwidth):
-        bandwidth = np.concatenate([bandwidth, np.asarray(bandwidth)[doubtful]])
+    per_pulse = np.broadcast_to(np.asarray(bandwidth, dtype=np.float64), initial_tau.shape)
     # both hypotheses of every doubtful pulse in one batch
     tau, amplitude, cost = _fit_on_centres(
-        rir, np.concatenate([initial_tau, initial_tau[doubtful]]), np.concatenate([centre, other]), bandwidth
+        rir,
+        np.concatenate([initial_tau, initial_tau[doubtful]]),
+        np.concatenate([centre, other]),
+        np.concatenate([per_pulse, per_pulse[doubtful]]),
     )
     n = initial_tau.size
     better = cost[n:] < cost[doubtful]
@@ -81,47 +115,99 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
 
 
 def _fit_clusters(rir, clusters, tau, amplitude, bandwidth):
-    """Joint Gauss-Newton on (A, tau) of each cluster of pulses whose supports overlap, all
-    clusters at once (padded to the largest), started from the pulses' separate fits.
-    Returns tau, A and each pulse's share of the residual (its energy on the pulse's support)."""
-    n_clusters, size = len(clusters), max(len(c) for c in clusters)
-    members = np.full((n_clusters, size), -1)
-    for row, cluster in enumerate(clusters):
-        members[row, : len(cluster)] = cluster
-    real = members >= 0
-    t = np.where(real, tau[members], 0.0)
-    a = np.where(real, amplitude[members], 0.0)
-    centre = np.rint(np.where(real, t, np.inf))
-    first = np.min(centre, axis=1).astype(np.int64) - HALF_WIDTH
-    last = np.max(np.where(real, centre, -np.inf), axis=1).astype(np.int64) + HALF_WIDTH
-    k = first[:, None] + np.arange(int(np.max(last - first)) + 1)[None, :]  # (C, K)
-    inside = k <= last[:, None]
-    samples = np.where(inside, rir[np.minimum(k, rir.size - 1)], 0.0)
-    kf = k.astype(np.float64)[:, None, :]
-    pad = np.concatenate([~real, ~real], axis=1).astype(np.float64)  # pins the padding
+    """Joint Gauss-Newton on (A, tau) of each cluster of pulses whose supports overlap,
+    started from the pulses' separate fits. Returns tau, A and each pulse's share of the
+    residual (its energy on the pulse's support)."""
+    members = np.concatenate(clusters).astype(np.int64)
+    bounds = np.concatenate([[0], np.cumsum([len(c) for c in clusters])]).astype(np.int64)
+    return _fit_clusters_kernel(rir, members, bounds, tau, amplitude, float(bandwidth))
 
-    def pulses(t):
-        support = (np.abs(kf - np.rint(t)[:, :, None]) <= HALF_WIDTH) & real[:, :, None] & inside[:, None, :]
-        g, slope = sinc_and_slope(kf - t[:, :, None], bandwidth)
-        return g * support, slope * support, support
 
-    for _ in range(CLUSTER_ITERATIONS):
-        g, slope, _ = pulses(t)
-        residual = samples - np.einsum("cm,cmk->ck", a, g)
-        jacobian = np.concatenate([g, -a[:, :, None] * slope], axis=1)  # (C, 2m, K)
-        normal = np.einsum("cik,cjk->cij", jacobian, jacobian)
-        diagonal = np.einsum("cii->ci", normal)
-        normal[:, np.arange(2 * size), np.arange(2 * size)] = diagonal * (1.0 + 1e-6) + pad + 1e-300
-        step = np.linalg.solve(normal, np.einsum("cik,ck->ci", jacobian, residual)[..., None])[..., 0]
-        a = a + step[:, :size]
-        t = t + np.clip(step[:, size:], -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES)
-    g, _, support = pulses(t)
-    residual = samples - np.einsum("cm,cmk->ck", a, g)
-    share = np.einsum("cmk,ck->cm", support.astype(np.float64), residual**2)
-    tau, amplitude = tau.copy(), amplitude.copy()
-    cost = np.zeros(tau.size)
-    tau[members[real]], amplitude[members[real]], cost[members[real]] = t[real], a[real], share[real]
-    return tau, amplitude, cost
+@njit(cache=True)
+def _cluster_pulses(first, size, t, bandwidth, g, slope, support):
+    """Each pulse of a cluster on the cluster's samples first .. first + size - 1: its values,
+    slopes and support (the 5 samples around its rounded delay) into (m, size) arrays."""
+    for i in range(t.size):
+        centre = np.rint(t[i])
+        for j in range(size):
+            inside = abs(first + j - centre) <= HALF_WIDTH
+            g[i, j], slope[i, j] = _sinc_at(first + j - t[i], bandwidth) if inside else (0.0, 0.0)
+            support[i, j] = 1.0 if inside else 0.0
+
+
+@njit(cache=True)
+def _solve_in_place(a, b):
+    """b := a^-1 b for a small square `a` (overwritten), Gaussian elimination with partial
+    pivoting (a LAPACK call costs more than the solve at this size)."""
+    n = b.size
+    for k in range(n):
+        pivot = k
+        for i in range(k + 1, n):
+            if abs(a[i, k]) > abs(a[pivot, k]):
+                pivot = i
+        if pivot != k:
+            for j in range(n):
+                a[k, j], a[pivot, j] = a[pivot, j], a[k, j]
+            b[k], b[pivot] = b[pivot], b[k]
+        for i in range(k + 1, n):
+            factor = a[i, k] / a[k, k]
+            for j in range(k, n):
+                a[i, j] -= factor * a[k, j]
+            b[i] -= factor * b[k]
+    for k in range(n - 1, -1, -1):
+        for j in range(k + 1, n):
+            b[k] -= a[k, j] * b[j]
+        b[k] /= a[k, k]
+
+
+@njit(cache=True)
+def _fit_clusters_kernel(rir, members, bounds, tau, amplitude, bandwidth):
+    fitted_tau, fitted_amplitude, share = tau.copy(), amplitude.copy(), np.zeros(tau.size)
+    for c in range(bounds.size - 1):
+        index = members[bounds[c] : bounds[c + 1]]
+        m = index.size
+        t, a = np.empty(m), np.empty(m)
+        for i in range(m):
+            t[i], a[i] = tau[index[i]], amplitude[index[i]]
+        first, last = np.rint(t[0]), np.rint(t[0])
+        for i in range(m):
+            first, last = min(first, np.rint(t[i])), max(last, np.rint(t[i]))
+        first = int(first) - HALF_WIDTH
+        size = int(last) + HALF_WIDTH - first + 1
+        g, slope, support = np.empty((m, size)), np.empty((m, size)), np.empty((m, size))
+        jacobian, residual = np.empty((2 * m, size)), np.empty(size)
+        normal, step = np.empty((2 * m, 2 * m)), np.empty(2 * m)
+        for iteration in range(CLUSTER_ITERATIONS + 1):
+            _cluster_pulses(first, size, t, bandwidth, g, slope, support)
+            for j in range(size):
+                residual[j] = rir[first + j]
+                for i in range(m):
+                    residual[j] -= a[i] * g[i, j]
+            if iteration == CLUSTER_ITERATIONS:
+                break
+            for i in range(m):
+                for j in range(size):
+                    jacobian[i, j], jacobian[m + i, j] = g[i, j], -a[i] * slope[i, j]
+            for r in range(2 * m):
+                step[r] = 0.0
+                for j in range(size):
+                    step[r] += jacobian[r, j] * residual[j]
+                for q in range(2 * m):
+                    total = 0.0
+                    for j in range(size):
+                        total += jacobian[r, j] * jacobian[q, j]
+                    normal[r, q] = total
+                normal[r, r] = normal[r, r] * (1.0 + 1e-6) + 1e-300
+            _solve_in_place(normal, step)
+            for i in range(m):
+                a[i] += step[i]
+                t[i] += min(max(step[m + i], -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES)
+        for i in range(m):
+            energy = 0.0
+            for j in range(size):
+                energy += support[i, j] * residual[j] * residual[j]
+            fitted_tau[index[i]], fitted_amplitude[index[i]], share[index[i]] = t[i], a[i], energy
+    return fitted_tau, fitted_amplitude, share
 
 
 def fit_pulses(
@@ -201,29 +287,49 @@ def estimate_bandwidth(rirs: NDArray[np.float64], peak_indices: NDArray[np.int64
     Gauss-Newton on (tau, B) of each peak with A profiled out, on the 5 samples around its
     maximum; the peaks' estimates are averaged with weights A^2 (their information on B).
     """
-    rows = np.atleast_2d(rirs)
+    rows = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     centres = np.arange(rows.shape[0]) * rows.shape[1] + np.atleast_1d(peak_indices).astype(np.int64)
-    k = centres[:, None] + OFFSETS[None, :]
-    samples = rows.reshape(-1)[k]
-    x0 = OFFSETS[None, :].astype(np.float64)
-    tau = np.zeros(centres.size)  # relative to the centre
-    bandwidth = np.full(centres.size, PETERSON_BANDWIDTH)
-    low, high = BANDWIDTH_GRID[0], BANDWIDTH_GRID[-1]
-    for _ in range(BANDWIDTH_ITERATIONS):
-        x = x0 - tau[:, None]
-        g, slope = sinc_and_slope(x, bandwidth[:, None])
-        gg = np.sum(g * g, axis=1)
-        amplitude = np.sum(samples * g, axis=1) / gg
-        residual = samples - amplitude[:, None] * g
-        columns = np.stack([-amplitude[:, None] * slope, amplitude[:, None] * x * slope / bandwidth[:, None]], axis=1)
-        columns -= (np.sum(columns * g[:, None, :], axis=2) / gg[:, None])[:, :, None] * g[:, None, :]
-        normal = np.einsum("pik,pjk->pij", columns, columns) + 1e-12 * np.eye(2)
-        step = np.linalg.solve(normal, np.einsum("pik,pk->pi", columns, residual)[..., None])[..., 0]
-        tau = np.clip(tau + np.clip(step[:, 0], -MAX_STEP_SAMPLES, MAX_STEP_SAMPLES), -0.5, 0.5)
-        bandwidth = np.clip(bandwidth + np.clip(step[:, 1], -0.2, 0.2), low, high)
-    g, _ = sinc_and_slope(x0 - tau[:, None], bandwidth[:, None])
-    weight = (np.sum(samples * g, axis=1) / np.sum(g * g, axis=1)) ** 2
+    samples = np.ascontiguousarray(rows.reshape(-1)[centres[:, None] + OFFSETS[None, :]])
+    bandwidth, weight = _fit_bandwidths(samples)
     return float(np.sum(weight * bandwidth) / np.sum(weight))
+
+
+@njit(cache=True)
+def _fit_bandwidths(samples):
+    """(B, A^2) of the pulse on each row of `samples` (5 samples around a maximum)."""
+    n, width = samples.shape
+    bandwidths, weights = np.empty(n), np.empty(n)
+    g, slope = np.empty(width), np.empty(width)
+    low, high = BANDWIDTH_GRID[0], BANDWIDTH_GRID[-1]
+    for p in range(n):
+        tau, b = 0.0, PETERSON_BANDWIDTH  # tau relative to the centre
+        for iteration in range(BANDWIDTH_ITERATIONS + 1):
+            gg, gs = 0.0, 0.0
+            for j in range(width):
+                g[j], slope[j] = _sinc_at(j - HALF_WIDTH - tau, b)
+                gg += g[j] * g[j]
+                gs += g[j] * samples[p, j]
+            amplitude = gs / gg
+            if iteration == BANDWIDTH_ITERATIONS:
+                break
+            # columns d(model)/d(tau) and d(model)/dB, g projected out of both (A profiled out)
+            c0g, c1g = 0.0, 0.0
+            for j in range(width):
+                c0g += -amplitude * slope[j] * g[j]
+                c1g += amplitude * (j - HALF_WIDTH - tau) * slope[j] / b * g[j]
+            n00, n01, n11, r0, r1 = 1e-12, 0.0, 1e-12, 0.0, 0.0
+            for j in range(width):
+                c0 = -amplitude * slope[j] - c0g / gg * g[j]
+                c1 = amplitude * (j - HALF_WIDTH - tau) * slope[j] / b - c1g / gg * g[j]
+                residual = samples[p, j] - amplitude * g[j]
+                n00, n01, n11 = n00 + c0 * c0, n01 + c0 * c1, n11 + c1 * c1
+                r0, r1 = r0 + c0 * residual, r1 + c1 * residual
+            determinant = n00 * n11 - n01 * n01
+            step_tau, step_b = (n11 * r0 - n01 * r1) / determinant, (n00 * r1 - n01 * r0) / determinant
+            tau = min(max(tau + min(max(step_tau, -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES), -0.5), 0.5)
+            b = min(max(b + min(max(step_b, -0.2), 0.2), low), high)
+        bandwidths[p], weights[p] = b, amplitude * amplitude
+    return bandwidths, weights
 
 
 def timing_information(bandwidth: float) -> float:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 #: chi-square(3) at 99.9 %: the gate on an observation's Mahalanobis distance.
@@ -51,23 +52,52 @@ def explained_as_image(
     value; the answer is then (S,), else a 0-d array."""
     p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
     virtual = np.asarray(virtual_source, dtype=np.float64)
-    explained = np.zeros(virtual.shape[:-1], dtype=bool)
-    if p.shape[0] < 2:
-        return explained
-    normals, offsets = p[:, :3], p[:, 3]
-    src = np.asarray(source, dtype=np.float64)
-    images = src[..., None, :] - 2.0 * (src @ normals.T + offsets)[..., :, None] * normals  # (..., M, 3)
-    used = np.eye(p.shape[0], dtype=bool)  # [m, j]: image m was mirrored in plane j
-    tolerance = np.asarray(tolerance_m, dtype=np.float64)[..., None, None]
-    for _ in range(2, max_order + 1):
-        side = images @ normals.T + offsets  # [..., m, j]: image m against plane j
-        mirrored = images[..., :, None, :] - 2.0 * side[..., :, :, None] * normals  # (..., M, P, 3)
-        fresh = ~used  # [m, j]: plane j is new to image m
-        close = (np.linalg.norm(mirrored - virtual[..., None, None, :], axis=-1) < tolerance) & fresh
-        explained |= np.any(close, axis=(-2, -1))
-        keep = fresh.reshape(-1)
-        images = mirrored.reshape(*mirrored.shape[:-3], -1, 3)[..., keep, :]
-        used = (used[:, None, :] | np.eye(p.shape[0], dtype=bool)[None, :, :]).reshape(-1, p.shape[0])[keep]
+    echoes = virtual.reshape(-1, 3)
+    sources = np.broadcast_to(np.asarray(source, dtype=np.float64), virtual.shape).reshape(-1, 3)
+    tolerance = np.broadcast_to(np.asarray(tolerance_m, dtype=np.float64), virtual.shape[:-1]).reshape(-1)
+    explained = _explained_kernel(
+        np.ascontiguousarray(echoes), np.ascontiguousarray(sources), np.ascontiguousarray(p[:, :3]),
+        np.ascontiguousarray(p[:, 3]), np.ascontiguousarray(tolerance), int(max_order),
+    )
+    return explained.reshape(virtual.shape[:-1])
+
+
+@njit(cache=True)
+def _explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
+    """Depth-first over the chains of distinct planes, up to max_order mirrors, per echo."""
+    n_planes = normals.shape[0]
+    explained = np.zeros(virtual.shape[0], dtype=np.bool_)
+    images = np.empty((max_order + 1, 3))  # images[k]: the source after k mirrors
+    chain = np.empty(max_order, dtype=np.int64)  # the plane of each mirror
+    next_plane = np.empty(max_order, dtype=np.int64)
+    for e in range(virtual.shape[0]):
+        for axis in range(3):
+            images[0, axis] = source[e, axis]
+        depth, next_plane[0] = 0, 0
+        while depth >= 0 and not explained[e]:
+            j = next_plane[depth]
+            if j == n_planes:
+                depth -= 1
+                continue
+            next_plane[depth] = j + 1
+            fresh = True  # a plane used twice adds nothing new
+            for level in range(depth):
+                fresh = fresh and chain[level] != j
+            if not fresh:
+                continue
+            chain[depth] = j
+            side = offsets[j]
+            for axis in range(3):
+                side += images[depth, axis] * normals[j, axis]
+            distance2 = 0.0
+            for axis in range(3):
+                images[depth + 1, axis] = images[depth, axis] - 2.0 * side * normals[j, axis]
+                distance2 += (images[depth + 1, axis] - virtual[e, axis]) ** 2
+            if depth >= 1 and distance2 < tolerance[e] ** 2:
+                explained[e] = True
+            elif depth + 1 < max_order:
+                depth += 1
+                next_plane[depth] = 0
     return explained
 
 
@@ -95,11 +125,19 @@ def behind_nearer(
     the phantom.)"""
     p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
     q = p if also is None else np.vstack([p, np.asarray(also, dtype=np.float64).reshape(-1, 4)])
-    position = np.asarray(position, dtype=np.float64)
-    distance, nearer_distance = p[:, :3] @ position + p[:, 3], q[:, :3] @ position + q[:, 3]
-    facing = (p[:, :3] @ q[:, :3].T) > SAME_FACING_COSINE
-    nearer = nearer_distance[None, :] < distance[:, None] - BEHIND_M  # [i, j]: j nearer than i
-    return np.any(facing & nearer, axis=1)
+    return _behind_kernel(np.ascontiguousarray(p), np.ascontiguousarray(q), np.asarray(position, dtype=np.float64))
+
+
+@njit(cache=True)
+def _behind_kernel(p, q, position):
+    behind = np.zeros(p.shape[0], dtype=np.bool_)
+    nearer_distance = np.array([np.dot(q[j, :3], position) + q[j, 3] for j in range(q.shape[0])])
+    for i in range(p.shape[0]):
+        distance = np.dot(p[i, :3], position) + p[i, 3]
+        for j in range(q.shape[0]):
+            if np.dot(p[i, :3], q[j, :3]) > SAME_FACING_COSINE and nearer_distance[j] < distance - BEHIND_M:
+                behind[i] = True
+    return behind
 
 
 #: Planes this far apart in normal (cosine) or offset (m) are not compared further.

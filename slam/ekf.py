@@ -113,10 +113,6 @@ class EkfBackend:
         x = self._filter.x[:, 0]
         return np.array([x[0], x[1], self._z, x[2]])
 
-    @property
-    def _walls(self) -> int:
-        return (self._filter.dim_x - 3) // 2
-
     def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
         if odometry is not None:
             self._predict(*odometry)
@@ -126,13 +122,10 @@ class EkfBackend:
                 continue
             z, covariance = measurement(observation)
             echo = self._echo(observation)
-            best, best_d2 = None, GATE_CHI2
-            for wall in range(self._walls):
-                d2 = self._mahalanobis2(wall, z, covariance)
-                if d2 < best_d2:
-                    best, best_d2 = wall, d2
+            d2 = self._mahalanobis2(z, covariance)
+            best = int(np.argmin(d2)) if d2.size and d2.min() < GATE_CHI2 else None
             if best is None:
-                if not self._explained(echo, self._world_wall(z)) and not self._duplicate(z):
+                if not self._explained([echo], self._world_wall(z)) and not self._duplicate(z):
                     self._add_sighting(step, z, covariance, echo)
                 continue
             self._update(best, z, covariance)
@@ -177,13 +170,23 @@ class EkfBackend:
 
         return hx, jacobian
 
-    def _mahalanobis2(self, wall: int, z, covariance) -> float:
-        hx, jacobian = self._h(wall)
-        innovation = z[:, None] - hx(self._filter.x)
-        innovation[0, 0] = _wrap(innovation[0, 0])
-        h = jacobian(self._filter.x)
-        total = h @ self._filter.P @ h.T + covariance
-        return float((innovation.T @ np.linalg.solve(total, innovation)).item())
+    def _mahalanobis2(self, z, covariance) -> NDArray[np.float64]:
+        """Squared Mahalanobis distance of the measurement z from every wall in the state,
+        the same innovation and Jacobian as `_h`, all walls at once."""
+        x, p = self._filter.x[:, 0], self._filter.P
+        alpha, d = x[3::2], x[4::2]
+        c, s = np.cos(alpha), np.sin(alpha)
+        innovation = np.stack([_wrap(z[0] - _wrap(alpha - x[2])), z[1] - (c * x[0] + s * x[1] + d)], axis=1)
+        walls = alpha.size
+        h = np.zeros((walls, 2, self._filter.dim_x))
+        h[:, 0, 2] = -1.0
+        h[:, 1, 0], h[:, 1, 1] = c, s
+        rows = np.arange(walls)
+        h[rows, 0, 3 + 2 * rows] = 1.0
+        h[rows, 1, 3 + 2 * rows] = -s * x[0] + c * x[1]
+        h[rows, 1, 4 + 2 * rows] = 1.0
+        total = h @ p @ np.transpose(h, (0, 2, 1)) + covariance
+        return np.einsum("wi,wi->w", innovation, np.linalg.solve(total, innovation[..., None])[..., 0])
 
     def _update(self, wall: int, z, covariance) -> None:
         hx, jacobian = self._h(wall)
@@ -210,13 +213,15 @@ class EkfBackend:
         alpha = _wrap(z[0] + heading)
         return np.array([alpha, z[1] - np.cos(alpha) * x - np.sin(alpha) * y])
 
-    def _explained(self, echo: _Echo, wall: NDArray[np.float64], planes: NDArray[np.float64] | None = None) -> bool:
-        """A second- or third-order image of walls (by default those in the state) is not the
-        wall `wall` (alpha, d) it seems to come from."""
+    def _explained(self, echoes: list[_Echo], wall: NDArray[np.float64], planes: NDArray[np.float64] | None = None) -> int:
+        """How many of the echoes are second- or third-order images of walls (by default those
+        in the state), not the wall `wall` (alpha, d) they seem to come from."""
         planes = self.walls() if planes is None else planes
         own = np.array([np.cos(wall[0]), np.sin(wall[0]), 0.0, wall[1]])
         planes = planes[~behind_nearer(planes, self._pose()[:3], own)]
-        return bool(explained_as_image(echo.image, echo.source, planes, echo.tolerance_m, max_order=3))
+        images, sources = np.array([e.image for e in echoes]), np.array([e.source for e in echoes])
+        tolerances = np.array([e.tolerance_m for e in echoes])
+        return int(np.count_nonzero(explained_as_image(images, sources, planes, tolerances, max_order=3)))
 
     def _retire_phantoms(self) -> None:
         """Walls behind a nearer one first: they explain nothing (see `behind_nearer`)."""
@@ -225,7 +230,7 @@ class EkfBackend:
             wall = next(i for i, held in enumerate(self._echoes) if held is echoes)  # as others go
             others = np.delete(self.walls(), wall, axis=0)
             own = self._filter.x[3 + 2 * wall : 5 + 2 * wall, 0]
-            if echoes and sum(self._explained(e, own, others) for e in echoes) >= RETIRE_FRACTION * len(echoes):
+            if echoes and self._explained(echoes, own, others) >= RETIRE_FRACTION * len(echoes):
                 self._remove(wall)
 
     def _remove(self, wall: int) -> None:
@@ -257,7 +262,7 @@ class EkfBackend:
                     self._tentative = [t for t in self._tentative if t is not sightings]
                     # a phantom after all if walls known since explain most of its echoes
                     mean = np.mean([s.world for s in sightings], axis=0)
-                    if sum(self._explained(s.echo, mean) for s in sightings) < RETIRE_FRACTION * len(sightings):
+                    if self._explained([s.echo for s in sightings], mean) < RETIRE_FRACTION * len(sightings):
                         self._augment(mean, covariance)
                         self._accepted.append([])
                         self._echoes.append([s.echo for s in sightings])

@@ -51,6 +51,22 @@ def test_overlapping_and_hidden_arrivals_are_fitted_jointly():
     np.testing.assert_allclose(peaks.amplitudes, [1.0, 0.8, 1.0, 0.2], atol=1e-6)
 
 
+def test_the_joint_fit_small_solver_agrees_with_lapack():
+    """The joint fit's in-kernel Gaussian elimination against numpy's LAPACK solve, on
+    normal-equation matrices like its own (symmetric, positive, some badly conditioned)."""
+    from frontend.pulse import _solve_in_place
+
+    rng = np.random.default_rng(4)
+    for size in (2, 4, 6, 10):
+        for condition in (1.0, 1e6):
+            jacobian = rng.normal(size=(size, size + 3)) * np.logspace(0, np.log10(condition), size)[:, None]
+            normal, rhs = jacobian @ jacobian.T, rng.normal(size=size)
+            expected = np.linalg.solve(normal, rhs)
+            solved = rhs.copy()
+            _solve_in_place(normal.copy(), solved)
+            np.testing.assert_allclose(solved, expected, rtol=1e-8 * condition, atol=1e-12)
+
+
 def test_threshold_follows_the_noise_floor_and_noise_makes_no_peaks():
     rng = np.random.default_rng(2)
     noise = 0.01 * rng.standard_normal(32767)

@@ -71,6 +71,39 @@ def test_many_echoes_at_once_answer_as_one_at_a_time():
     assert 0 < sum(alone) < 30
 
 
+def test_image_search_agrees_with_every_chain_of_distinct_planes_enumerated():
+    """The depth-first search against brute force: every ordered chain of 2 or 3 distinct
+    planes (itertools.permutations), mirrored in turn."""
+    import itertools
+
+    rng = np.random.default_rng(5)
+    normals = rng.normal(size=(5, 3))
+    planes = np.column_stack([normals / np.linalg.norm(normals, axis=1, keepdims=True), rng.uniform(-3, 3, 5)])
+    sources = rng.uniform(-2.0, 2.0, (40, 3))
+    chains = list(itertools.permutations(range(5), 2)) + list(itertools.permutations(range(5), 3))
+    virtual = []
+    for k, s in enumerate(sources):
+        image = s
+        for j in chains[k * 7 % len(chains)]:
+            image = mirror(image, planes[j])
+        virtual.append(image + (rng.uniform(0.03, 0.2, 3) if k % 3 == 0 else 0.0))
+    virtual = np.array(virtual)
+
+    def brute_force(v, s, order):
+        for chain in (c for c in chains if len(c) <= order):
+            image = s
+            for j in chain:
+                image = mirror(image, planes[j])
+            if np.linalg.norm(image - v) < 0.05:
+                return True
+        return False
+
+    for order in (2, 3):
+        expected = [brute_force(v, s, order) for v, s in zip(virtual, sources)]
+        assert explained_as_image(virtual, sources, planes, 0.05, max_order=order).tolist() == expected
+        assert 0 < sum(expected) < 40
+
+
 def test_exploration_maps_the_six_planes_and_no_phantom():
     room = ShoeboxRoom([6.0, 5.0, 3.0])
     start = Pose(1.5, 1.5, 1.2, 0.0)
@@ -162,6 +195,28 @@ def test_a_plane_that_turns_as_the_robot_moves_is_never_confirmed():
     walls = backend.walls()
     assert walls.shape[0] == 1
     np.testing.assert_allclose(walls[0], south, atol=1e-6)
+
+
+def test_the_ekf_gate_is_the_innovation_of_its_measurement_model():
+    """All walls at once against filterpy's pieces one wall at a time: the innovation z - h(x)
+    and S = H P H^T + R from the backend's own h and Jacobian."""
+    from slam.ekf import EkfBackend, _wrap
+
+    backend = EkfBackend((1.5, 1.5, 5.0, 0.3))
+    rng = np.random.default_rng(3)
+    for alpha, d in [(0.1, 0.2), (1.7, -4.0), (-2.9, 9.5)]:
+        backend._augment(np.array([alpha, d]), np.diag([1e-4, 1e-3]))
+    a = rng.normal(size=(9, 9))
+    backend._filter.P = a @ a.T * 1e-3
+    z, r = np.array([2.5, 3.0]), np.diag([2e-4, 5e-4])
+    expected = []
+    for wall in range(3):
+        hx, jacobian = backend._h(wall)
+        innovation = z[:, None] - hx(backend._filter.x)
+        innovation[0, 0] = _wrap(innovation[0, 0])
+        h = jacobian(backend._filter.x)
+        expected.append((innovation.T @ np.linalg.solve(h @ backend._filter.P @ h.T + r, innovation)).item())
+    np.testing.assert_allclose(backend._mahalanobis2(z, r), expected, rtol=1e-10)
 
 
 def test_the_ekf_confirms_a_wall_behind_an_unconfirmed_one():
