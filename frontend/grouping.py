@@ -17,11 +17,11 @@ of equal path in that channel (the floor and ceiling seen from half-height, for 
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from frontend.localization import Located, locate
@@ -134,26 +134,14 @@ def group_consistent(
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
-    # For each peak of channel 0, the nearest few peaks of every other channel that the
-    # array's size allows (|r_0 - r_j| <= |m_0 - m_j| plus a sample of slack).
-    candidates = []
-    for channel in range(1, n_channels):
-        gap = np.abs(delays_samples[0][:, None] - delays_samples[channel][None, :])
-        nearest = np.argsort(gap, axis=1)[:, :MAX_CANDIDATES]
-        allowed = np.take_along_axis(gap, nearest, axis=1) <= spacing[0, channel] + 1.0
-        candidates.append([row[ok].tolist() for row, ok in zip(nearest, allowed)])
-    combos: list[tuple[int, ...]] = []
-    for anchor in range(len(delays_samples[0])):
-        combos.extend(itertools.product([anchor], *(options[anchor] for options in candidates)))
-    if not combos:
+    counts = np.array([len(d) for d in delays_samples], dtype=np.int64)
+    padded = np.zeros((n_channels, max(int(counts.max(initial=0)), 1)))
+    for channel, delays in enumerate(delays_samples):
+        padded[channel, : len(delays)] = delays
+    index = _feasible_combinations(padded, counts, np.ascontiguousarray(spacing), MAX_CANDIDATES)  # (C, M)
+    if index.shape[0] == 0:
         return _empty_groups(n_channels)
-    index = np.array(combos, dtype=np.int64)  # (C, M)
     times = np.stack([delays_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
-    # no two arrivals of one source further apart than their microphones (|r_i - r_j| <= |m_i - m_j|)
-    feasible = np.all(np.abs(times[:, :, None] - times[:, None, :]) <= spacing[None] + 1.0, axis=(1, 2))
-    index, times = index[feasible], times[feasible]
-    if index.size == 0:
-        return _empty_groups(n_channels)
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
     amps = np.abs(np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1))
@@ -206,6 +194,68 @@ def group_consistent(
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2
     return Groups(delays_samples=times[order], peak_index=index[order], located=result)
+
+
+@njit(cache=True)
+def _feasible_combinations(delays, counts, spacing, max_candidates):
+    """(C, M) peak indices: for every peak of channel 0, each combination of the nearest
+    `max_candidates` peaks of every other channel that the array's size allows against it
+    (|r_0 - r_j| <= |m_0 - m_j| plus a sample), kept if every pair is so allowed."""
+    n_channels, n_anchors = delays.shape[0], counts[0]
+    options = np.zeros((n_anchors, n_channels, max_candidates), dtype=np.int64)
+    n_options = np.zeros((n_anchors, n_channels), dtype=np.int64)
+    nearest, nearest_gap = np.empty(max_candidates, dtype=np.int64), np.empty(max_candidates)
+    total = 0
+    for anchor in range(n_anchors):
+        options[anchor, 0, 0], n_options[anchor, 0] = anchor, 1
+        combinations = 1
+        for ch in range(1, n_channels):
+            # the nearest max_candidates peaks, nearest first (insertion into a short list)
+            kept = 0
+            for k in range(counts[ch]):
+                gap = abs(delays[ch, k] - delays[0, anchor])
+                if kept == max_candidates and gap >= nearest_gap[kept - 1]:
+                    continue
+                slot = min(kept, max_candidates - 1)
+                while slot > 0 and nearest_gap[slot - 1] > gap:
+                    nearest[slot], nearest_gap[slot] = nearest[slot - 1], nearest_gap[slot - 1]
+                    slot -= 1
+                nearest[slot], nearest_gap[slot] = k, gap
+                kept = min(kept + 1, max_candidates)
+            for k in range(kept):
+                if nearest_gap[k] <= spacing[0, ch] + 1.0:
+                    options[anchor, ch, n_options[anchor, ch]] = nearest[k]
+                    n_options[anchor, ch] += 1
+            combinations *= n_options[anchor, ch]
+        total += combinations
+    found = np.empty((total, n_channels), dtype=np.int64)
+    rows = 0
+    digit = np.zeros(n_channels, dtype=np.int64)
+    for anchor in range(n_anchors):
+        empty = False
+        for ch in range(n_channels):
+            digit[ch] = 0
+            empty = empty or n_options[anchor, ch] == 0
+        if empty:
+            continue
+        while True:
+            feasible = True
+            for i in range(n_channels):
+                found[rows, i] = options[anchor, i, digit[i]]
+                for j in range(i):
+                    gap = abs(delays[i, found[rows, i]] - delays[j, found[rows, j]])
+                    feasible = feasible and gap <= spacing[i, j] + 1.0
+            rows += 1 if feasible else 0
+            ch = n_channels - 1  # the next combination: the last channel turns fastest
+            while ch >= 1:
+                digit[ch] += 1
+                if digit[ch] < n_options[anchor, ch]:
+                    break
+                digit[ch] = 0
+                ch -= 1
+            if ch == 0:
+                break
+    return found[:rows]
 
 
 def _empty_groups(n_channels: int) -> Groups:

@@ -19,10 +19,11 @@ import enum
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
-from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_pulses, refit_with, refit_without, render_pulses
+from frontend.pulse import HALF_WIDTH, sinc_at, estimate_bandwidth, fit_pulses, refit_with, refit_without
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
 #: the chance that one of 30 000 noise samples passes 6 sigma is about 3e-5.
@@ -96,8 +97,15 @@ def noise_sigma(samples: NDArray[np.float64]) -> NDArray[np.float64]:
     strided = samples[..., :: max(1, samples.shape[-1] // NOISE_SAMPLES)]
     # about the median: the exact MLS deconvolution keeps the noise's own mean, a constant
     # offset as large as the noise per sample
-    centre = np.median(strided, axis=-1, keepdims=True)
-    return 1.4826 * np.median(np.abs(strided - centre), axis=-1)
+    centre = _median(strided)
+    return 1.4826 * _median(np.abs(strided - centre[..., None]))
+
+
+def _median(samples: NDArray[np.float64]) -> NDArray[np.float64]:
+    """np.median along the last axis, by one partition (half the time of np.median here)."""
+    n = samples.shape[-1]
+    middle = np.partition(samples, [(n - 1) // 2, n // 2], axis=-1)
+    return 0.5 * (middle[..., (n - 1) // 2] + middle[..., n // 2])
 
 
 def noise_floors(rirs: NDArray[np.float64], search_end: int) -> list[float]:
@@ -314,23 +322,43 @@ def _with_expected(row, index, times, low, start, end, sidelobes):
 
 def _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, start, end):
     """Starting points for arrivals the first fit missed: local maxima of the residual (the
-    RIR less every fitted pulse) in the search range, above the threshold, at least a sample
-    from every fitted pulse."""
+    RIR less every fitted pulse) in the search range, above the threshold, more than a sample
+    from every fitted pulse, timed by the three-point vertex of the residual."""
+    return _hidden_arrivals_kernel(
+        flat, tau, amplitude, float(bandwidth), np.asarray(levels, dtype=np.float64), offsets.astype(np.int64), width, start, end
+    )
+
+
+@njit(cache=True)
+def _hidden_arrivals_kernel(flat, tau, amplitude, bandwidth, levels, offsets, width, start, end):
     lo, hi = max(start - HALF_WIDTH - 1, 0), min(end + HALF_WIDTH + 1, width)
     span = hi - lo
-    windows = (offsets[:, None] + np.arange(lo, hi)[None, :]).reshape(-1)
-    local = tau - (offsets[np.searchsorted(offsets, np.rint(tau), side="right") - 1] + lo)
-    row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
-    model = render_pulses(offsets.size * span + HALF_WIDTH + 1, local + row * span, amplitude, bandwidth)
-    residual = (flat[windows] - model[: windows.size]).reshape(offsets.size, span)
     found = []
-    for r, (offset, level) in enumerate(zip(offsets, levels)):
-        index = local_maxima(residual[r], level, start - lo, end - lo)
-        if index.size == 0:
-            continue
-        known = local[row == r]
-        if known.size:
-            index = index[np.min(np.abs(index[:, None] - known[None, :]), axis=1) > 1.0]
-        if index.size:
-            found.append(offset + lo + _three_point_delays(residual[r], index))
-    return np.concatenate(found) if found else np.zeros(0)
+    residual = np.empty(span)
+    for r in range(offsets.size):
+        base = offsets[r] + lo
+        for k in range(span):
+            residual[k] = flat[base + k]
+        for p in range(tau.size):
+            local = tau[p] - base
+            if local < -HALF_WIDTH - 1 or local > span + HALF_WIDTH:
+                continue  # another row's pulse
+            centre = int(np.rint(local))
+            for k in range(centre - HALF_WIDTH, centre + HALF_WIDTH + 1):
+                if 0 <= k < span:
+                    residual[k] -= amplitude[p] * sinc_at(k - local, bandwidth)[0]
+        # the local maxima of `local_maxima` (no sidelobe test: the fit took the pulses out)
+        for k in range(max(start - lo, HALF_WIDTH + 1), min(end - lo, span - HALF_WIDTH - 1)):
+            value = residual[k]
+            if not (value > levels[r] and value > residual[k - 1] and value >= residual[k + 1]):
+                continue
+            near_known = False
+            for p in range(tau.size):
+                near_known = near_known or abs(k - (tau[p] - base)) <= 1.0
+            if near_known:
+                continue
+            alpha, gamma = residual[k - 1], residual[k + 1]
+            curvature = alpha - 2.0 * value + gamma
+            offset = 0.5 * (alpha - gamma) / curvature if curvature < 0 else 0.0
+            found.append(base + k + min(max(offset, -0.5), 0.5))
+    return np.array(found, dtype=np.float64)

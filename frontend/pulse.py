@@ -25,7 +25,7 @@ AMBIGUOUS_FRACTION = 0.3
 
 
 @njit(cache=True)
-def _sinc_at(x: float, bandwidth: float) -> tuple[float, float]:
+def sinc_at(x: float, bandwidth: float) -> tuple[float, float]:
     """sinc(B x) and its derivative with respect to x, at one point."""
     pu = np.pi * bandwidth * x
     if pu == 0.0:
@@ -38,7 +38,7 @@ def _sinc_at(x: float, bandwidth: float) -> tuple[float, float]:
 def _sinc_flat(x, bandwidth):
     value, slope = np.empty_like(x), np.empty_like(x)
     for i in range(x.size):
-        value[i], slope[i] = _sinc_at(x[i], bandwidth[i])
+        value[i], slope[i] = sinc_at(x[i], bandwidth[i])
     return value, slope
 
 
@@ -50,42 +50,55 @@ def sinc_and_slope(x: ArrayLike, bandwidth: ArrayLike) -> tuple[NDArray[np.float
 
 
 @njit(cache=True)
-def _fit_on_centres(rir, tau, centres, bandwidth):
-    """Gauss-Newton for (A, tau) of every pulse on the 5 samples around its centre, tau kept
-    within half a sample of the centre, A profiled out. Returns tau, A, residual sum.
+def _fit_one(rir, start, centre, bandwidth):
+    """Gauss-Newton for (A, tau) of one pulse on the 5 samples around `centre`, tau kept
+    within half a sample of it, A profiled out. Returns tau, A and the residual energy.
     (Scalar loops throughout: they compile in a fraction of the time array expressions take.)"""
-    n, width = tau.size, 2 * HALF_WIDTH + 1
-    fitted_tau, fitted_amplitude, fitted_cost = np.empty(n), np.empty(n), np.empty(n)
+    width = 2 * HALF_WIDTH + 1
     g, slope = np.empty(width), np.empty(width)
-    for p in range(n):
-        first, b = centres[p] - HALF_WIDTH, bandwidth[p]
-        low, high = centres[p] - 0.5, centres[p] + 0.5
-        t = min(max(tau[p], low), high)
-        for iteration in range(GAUSS_NEWTON_ITERATIONS + 1):
-            gg, gs = 0.0, 0.0
-            for j in range(width):
-                g[j], slope[j] = _sinc_at(first + j - t, b)
-                gg += g[j] * g[j]
-                gs += g[j] * rir[first + j]
-            amplitude = gs / gg
-            if iteration == GAUSS_NEWTON_ITERATIONS:
-                break
-            # d(model)/d(tau) = -A g'; with A profiled out, project g out of it
-            dg = 0.0
-            for j in range(width):
-                dg += amplitude * slope[j] * g[j]
-            numerator, denominator = 0.0, 0.0
-            for j in range(width):
-                d_tau = amplitude * slope[j] - dg / gg * g[j]
-                numerator += d_tau * (rir[first + j] - amplitude * g[j])
-                denominator += d_tau * d_tau
-            step = -numerator / max(denominator, 1e-300)
-            t = min(max(t + min(max(step, -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES), low), high)
-        cost = 0.0
+    first = centre - HALF_WIDTH
+    low, high = centre - 0.5, centre + 0.5
+    t = min(max(start, low), high)
+    amplitude = 0.0
+    for iteration in range(GAUSS_NEWTON_ITERATIONS + 1):
+        gg, gs = 0.0, 0.0
         for j in range(width):
-            cost += (rir[first + j] - amplitude * g[j]) ** 2
-        fitted_tau[p], fitted_amplitude[p], fitted_cost[p] = t, amplitude, cost
-    return fitted_tau, fitted_amplitude, fitted_cost
+            g[j], slope[j] = sinc_at(first + j - t, bandwidth)
+            gg += g[j] * g[j]
+            gs += g[j] * rir[first + j]
+        amplitude = gs / gg
+        if iteration == GAUSS_NEWTON_ITERATIONS:
+            break
+        # d(model)/d(tau) = -A g'; with A profiled out, project g out of it
+        dg = 0.0
+        for j in range(width):
+            dg += amplitude * slope[j] * g[j]
+        numerator, denominator = 0.0, 0.0
+        for j in range(width):
+            d_tau = amplitude * slope[j] - dg / gg * g[j]
+            numerator += d_tau * (rir[first + j] - amplitude * g[j])
+            denominator += d_tau * d_tau
+        step = -numerator / max(denominator, 1e-300)
+        t = min(max(t + min(max(step, -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES), low), high)
+    cost = 0.0
+    for j in range(width):
+        cost += (rir[first + j] - amplitude * g[j]) ** 2
+    return t, amplitude, cost
+
+
+@njit(cache=True)
+def _fit_isolated_kernel(rir, initial_tau, bandwidth):
+    n = initial_tau.size
+    tau, amplitude, cost = np.empty(n), np.empty(n), np.empty(n)
+    for p in range(n):
+        centre = int(np.rint(initial_tau[p]))
+        tau[p], amplitude[p], cost[p] = _fit_one(rir, initial_tau[p], centre, bandwidth[p])
+        if abs(initial_tau[p] - centre) > AMBIGUOUS_FRACTION:
+            other = centre + (1 if initial_tau[p] > centre else -1)
+            t, a, c = _fit_one(rir, initial_tau[p], other, bandwidth[p])
+            if c < cost[p]:
+                tau[p], amplitude[p], cost[p] = t, a, c
+    return tau, amplitude, cost
 
 
 def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], bandwidth):
@@ -96,31 +109,9 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
     truncated pulse leaves the sample just outside its support at zero, which tells them
     apart. Every centre must lie at least HALF_WIDTH + 1 samples inside the RIR.
     """
-    centre = np.rint(initial_tau).astype(np.int64)
-    doubtful = np.flatnonzero(np.abs(initial_tau - centre) > AMBIGUOUS_FRACTION)
-    other = centre[doubtful] + np.where(initial_tau[doubtful] > centre[doubtful], 1, -1)
-    per_pulse = np.broadcast_to(np.asarray(bandwidth, dtype=np.float64), initial_tau.shape)
-    # both hypotheses of every doubtful pulse in one batch
-    tau, amplitude, cost = _fit_on_centres(
-        rir,
-        np.concatenate([initial_tau, initial_tau[doubtful]]),
-        np.concatenate([centre, other]),
-        np.concatenate([per_pulse, per_pulse[doubtful]]),
-    )
-    n = initial_tau.size
-    better = cost[n:] < cost[doubtful]
-    chosen = doubtful[better]
-    tau[chosen], amplitude[chosen], cost[chosen] = tau[n:][better], amplitude[n:][better], cost[n:][better]
-    return tau[:n], amplitude[:n], cost[:n]
-
-
-def _fit_clusters(rir, clusters, tau, amplitude, bandwidth):
-    """Joint Gauss-Newton on (A, tau) of each cluster of pulses whose supports overlap,
-    started from the pulses' separate fits. Returns tau, A and each pulse's share of the
-    residual (its energy on the pulse's support)."""
-    members = np.concatenate(clusters).astype(np.int64)
-    bounds = np.concatenate([[0], np.cumsum([len(c) for c in clusters])]).astype(np.int64)
-    return _fit_clusters_kernel(rir, members, bounds, tau, amplitude, float(bandwidth))
+    start = np.asarray(initial_tau, dtype=np.float64)
+    per_pulse = np.ascontiguousarray(np.broadcast_to(np.asarray(bandwidth, dtype=np.float64), start.shape))
+    return _fit_isolated_kernel(rir, start, per_pulse)
 
 
 @njit(cache=True)
@@ -131,7 +122,7 @@ def _cluster_pulses(first, size, t, bandwidth, g, slope, support):
         centre = np.rint(t[i])
         for j in range(size):
             inside = abs(first + j - centre) <= HALF_WIDTH
-            g[i, j], slope[i, j] = _sinc_at(first + j - t[i], bandwidth) if inside else (0.0, 0.0)
+            g[i, j], slope[i, j] = sinc_at(first + j - t[i], bandwidth) if inside else (0.0, 0.0)
             support[i, j] = 1.0 if inside else 0.0
 
 
@@ -161,53 +152,65 @@ def _solve_in_place(a, b):
 
 
 @njit(cache=True)
-def _fit_clusters_kernel(rir, members, bounds, tau, amplitude, bandwidth):
-    fitted_tau, fitted_amplitude, share = tau.copy(), amplitude.copy(), np.zeros(tau.size)
-    for c in range(bounds.size - 1):
-        index = members[bounds[c] : bounds[c + 1]]
-        m = index.size
-        t, a = np.empty(m), np.empty(m)
-        for i in range(m):
-            t[i], a[i] = tau[index[i]], amplitude[index[i]]
-        first, last = np.rint(t[0]), np.rint(t[0])
-        for i in range(m):
-            first, last = min(first, np.rint(t[i])), max(last, np.rint(t[i]))
-        first = int(first) - HALF_WIDTH
-        size = int(last) + HALF_WIDTH - first + 1
-        g, slope, support = np.empty((m, size)), np.empty((m, size)), np.empty((m, size))
-        jacobian, residual = np.empty((2 * m, size)), np.empty(size)
-        normal, step = np.empty((2 * m, 2 * m)), np.empty(2 * m)
-        for iteration in range(CLUSTER_ITERATIONS + 1):
-            _cluster_pulses(first, size, t, bandwidth, g, slope, support)
-            for j in range(size):
-                residual[j] = rir[first + j]
-                for i in range(m):
-                    residual[j] -= a[i] * g[i, j]
-            if iteration == CLUSTER_ITERATIONS:
-                break
+def _fit_cluster(rir, t, a, bandwidth):
+    """Joint Gauss-Newton on (A, tau) of a cluster of pulses whose supports overlap, from
+    their separate fits (t, a; updated in place). Returns each pulse's share of the residual
+    (its energy on the pulse's support)."""
+    m = t.size
+    first, last = np.rint(t[0]), np.rint(t[0])
+    for i in range(m):
+        first, last = min(first, np.rint(t[i])), max(last, np.rint(t[i]))
+    first = int(first) - HALF_WIDTH
+    size = int(last) + HALF_WIDTH - first + 1
+    g, slope, support = np.empty((m, size)), np.empty((m, size)), np.empty((m, size))
+    jacobian, residual = np.empty((2 * m, size)), np.empty(size)
+    normal, step = np.empty((2 * m, 2 * m)), np.empty(2 * m)
+    for iteration in range(CLUSTER_ITERATIONS + 1):
+        _cluster_pulses(first, size, t, bandwidth, g, slope, support)
+        for j in range(size):
+            residual[j] = rir[first + j]
             for i in range(m):
-                for j in range(size):
-                    jacobian[i, j], jacobian[m + i, j] = g[i, j], -a[i] * slope[i, j]
-            for r in range(2 * m):
-                step[r] = 0.0
-                for j in range(size):
-                    step[r] += jacobian[r, j] * residual[j]
-                for q in range(2 * m):
-                    total = 0.0
-                    for j in range(size):
-                        total += jacobian[r, j] * jacobian[q, j]
-                    normal[r, q] = total
-                normal[r, r] = normal[r, r] * (1.0 + 1e-6) + 1e-300
-            _solve_in_place(normal, step)
-            for i in range(m):
-                a[i] += step[i]
-                t[i] += min(max(step[m + i], -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES)
+                residual[j] -= a[i] * g[i, j]
+        if iteration == CLUSTER_ITERATIONS:
+            break
         for i in range(m):
-            energy = 0.0
             for j in range(size):
-                energy += support[i, j] * residual[j] * residual[j]
-            fitted_tau[index[i]], fitted_amplitude[index[i]], share[index[i]] = t[i], a[i], energy
-    return fitted_tau, fitted_amplitude, share
+                jacobian[i, j], jacobian[m + i, j] = g[i, j], -a[i] * slope[i, j]
+        for r in range(2 * m):
+            step[r] = 0.0
+            for j in range(size):
+                step[r] += jacobian[r, j] * residual[j]
+            for q in range(2 * m):
+                total = 0.0
+                for j in range(size):
+                    total += jacobian[r, j] * jacobian[q, j]
+                normal[r, q] = total
+            normal[r, r] = normal[r, r] * (1.0 + 1e-6) + 1e-300
+        _solve_in_place(normal, step)
+        for i in range(m):
+            a[i] += step[i]
+            t[i] += min(max(step[m + i], -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES)
+    share = np.zeros(m)
+    for i in range(m):
+        for j in range(size):
+            share[i] += support[i, j] * residual[j] * residual[j]
+    return share
+
+
+@njit(cache=True)
+def _fit_runs(rir, initial_tau, tau, amplitude, cost, bandwidth):
+    """Each run of pulses whose starts lie within a pulse width of the next (their supports
+    may share a sample) fitted jointly, in place."""
+    n, begin = initial_tau.size, 0
+    for end in range(1, n + 1):
+        if end < n and initial_tau[end] - initial_tau[end - 1] <= 2 * HALF_WIDTH + 1:
+            continue
+        if end - begin >= 2:
+            t, a = tau[begin:end].copy(), amplitude[begin:end].copy()
+            share = _fit_cluster(rir, t, a, bandwidth)
+            for i in range(end - begin):
+                tau[begin + i], amplitude[begin + i], cost[begin + i] = t[i], a[i], share[i]
+        begin = end
 
 
 def fit_pulses(
@@ -217,17 +220,7 @@ def fit_pulses(
     `initial_tau` (samples): each alone, jointly where neighbours' supports may overlap.
     Every centre must lie HALF_WIDTH + 1 samples inside `rir`."""
     tau, amplitude, cost = fit_isolated(rir, initial_tau, bandwidth)
-    if tau.size < 2:
-        return tau, amplitude, cost
-    close = np.diff(initial_tau) <= 2 * HALF_WIDTH + 1  # supports may share a sample
-    if not np.any(close):
-        return tau, amplitude, cost
-    label = np.concatenate([[0], np.cumsum(~close)])  # runs of peaks joined by small gaps
-    in_pair = np.concatenate([close, [False]]) | np.concatenate([[False], close])
-    clusters = [np.flatnonzero(label == value) for value in np.unique(label[in_pair])]
-    joint_tau, joint_amplitude, joint_cost = _fit_clusters(rir, clusters, tau, amplitude, bandwidth)
-    joint = np.concatenate(clusters)
-    tau[joint], amplitude[joint], cost[joint] = joint_tau[joint], joint_amplitude[joint], joint_cost[joint]
+    _fit_runs(rir, np.asarray(initial_tau, dtype=np.float64), tau, amplitude, cost, float(bandwidth))
     return tau, amplitude, cost
 
 
@@ -272,14 +265,6 @@ def refit_without(
     return tau, amplitude, cost
 
 
-def render_pulses(length: int, tau: NDArray[np.float64], amplitude: NDArray[np.float64], bandwidth: float) -> NDArray[np.float64]:
-    """The modelled RIR: every pulse A sinc(B (k - tau)) on its 5 samples, summed."""
-    k = np.rint(tau).astype(np.int64)[:, None] + OFFSETS[None, :]
-    g, _ = sinc_and_slope(k - tau[:, None], bandwidth)
-    keep = (k >= 0) & (k < length)
-    return np.bincount(k[keep], weights=(amplitude[:, None] * g)[keep], minlength=length).astype(np.float64, copy=False)
-
-
 def estimate_bandwidth(rirs: NDArray[np.float64], peak_indices: NDArray[np.int64]) -> float:
     """Pulse bandwidth B (fraction of Nyquist) shared by isolated strong peaks, one per row of
     `rirs` at `peak_indices` (their maximum samples).
@@ -306,7 +291,7 @@ def _fit_bandwidths(samples):
         for iteration in range(BANDWIDTH_ITERATIONS + 1):
             gg, gs = 0.0, 0.0
             for j in range(width):
-                g[j], slope[j] = _sinc_at(j - HALF_WIDTH - tau, b)
+                g[j], slope[j] = sinc_at(j - HALF_WIDTH - tau, b)
                 gg += g[j] * g[j]
                 gs += g[j] * samples[p, j]
             amplitude = gs / gg
@@ -335,7 +320,20 @@ def _fit_bandwidths(samples):
 def timing_information(bandwidth: float) -> float:
     """Fisher information on tau per unit amplitude and unit noise variance, averaged over
     the fractional delay: mean of sum_k g'(k - tau)^2 after projecting out the amplitude."""
-    fractions = np.linspace(-0.5, 0.5, 21)[:, None]
-    g, slope = sinc_and_slope(OFFSETS[None, :] - fractions, bandwidth)
-    perp = slope - (np.sum(slope * g, axis=1) / np.sum(g * g, axis=1))[:, None] * g
-    return float(np.mean(np.sum(perp * perp, axis=1)))
+    return _timing_information(float(bandwidth))
+
+
+@njit(cache=True)
+def _timing_information(bandwidth):
+    fractions, width = 21, 2 * HALF_WIDTH + 1
+    g, slope = np.empty(width), np.empty(width)
+    total = 0.0
+    for f in range(fractions):
+        fraction = -0.5 + f / (fractions - 1)
+        gg, gs = 0.0, 0.0
+        for j in range(width):
+            g[j], slope[j] = sinc_at(j - HALF_WIDTH - fraction, bandwidth)
+            gg, gs = gg + g[j] * g[j], gs + g[j] * slope[j]
+        for j in range(width):
+            total += (slope[j] - gs / gg * g[j]) ** 2
+    return total / fractions

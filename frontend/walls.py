@@ -35,13 +35,18 @@ def wall_points(normals: NDArray[np.float64], offsets: NDArray[np.float64]) -> N
     return -offsets[:, None] * normals
 
 
-def wall_point_jacobian(virtual_source: NDArray[np.float64], source: NDArray[np.float64], step: float = 1e-6):
-    """d(wall point)/d(virtual source) of the exact bisector, (G, 3, 3), by central differences."""
-    jacobian = np.empty((virtual_source.shape[0], 3, 3))
-    for axis in range(3):
-        delta = np.zeros(3)
-        delta[axis] = step
-        plus = wall_points(*wall_bisector(virtual_source + delta, source))
-        minus = wall_points(*wall_bisector(virtual_source - delta, source))
-        jacobian[:, :, axis] = (plus - minus) / (2 * step)
-    return jacobian
+def wall_point_jacobian(virtual_source: NDArray[np.float64], source: NDArray[np.float64]) -> NDArray[np.float64]:
+    """d(wall point)/d(virtual source) of the exact bisector, (G, 3, 3), in closed form.
+
+    With u = s - v and q = (|s|^2 - |v|^2) / 2 the wall point is p = q u / |u|^2, so
+    dp/dv = -(u v^T + q I) / |u|^2 + 2 q u u^T / |u|^4.
+    """
+    v = np.atleast_2d(np.asarray(virtual_source, dtype=np.float64))
+    s = np.asarray(source, dtype=np.float64)
+    u = s[None, :] - v
+    q = 0.5 * (s @ s - np.sum(v * v, axis=1))
+    length2 = np.sum(u * u, axis=1)
+    outer_uv = u[:, :, None] * v[:, None, :]
+    outer_uu = u[:, :, None] * u[:, None, :]
+    identity = np.eye(3)[None, :, :]
+    return -(outer_uv + q[:, None, None] * identity) / length2[:, None, None] + 2.0 * q[:, None, None] * outer_uu / length2[:, None, None] ** 2

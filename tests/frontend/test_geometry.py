@@ -76,8 +76,9 @@ def test_thesis_wall_is_off_by_the_loudspeaker_offset():
     assert offsets[0] == pytest.approx(2.0 - 0.075)
 
 
-def test_wall_point_jacobian_against_finite_differences():
-    virtual = np.array([[4.0, 1.0, -0.5]])
+@pytest.mark.parametrize("virtual", [[4.0, 1.0, -0.5], [-0.3, 7.2, 2.0], [0.1, -0.2, -9.0]])
+def test_wall_point_jacobian_against_finite_differences(virtual):
+    virtual = np.array([virtual])
     source = DEFAULT_ARRAY.source
     jacobian = wall_point_jacobian(virtual, source)[0]
     for axis in range(3):
