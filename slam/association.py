@@ -101,6 +101,42 @@ def _explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
     return explained
 
 
+def explained_by_map(
+    virtual_source: NDArray[np.float64],
+    source: NDArray[np.float64],
+    tolerance_m: float,
+    confirmed: NDArray[np.float64],
+    tentative: NDArray[np.float64],
+    position: NDArray[np.float64],
+    own: NDArray[np.float64],
+) -> bool:
+    """Whether the map explains one echo (seen as the plane `own`) as a higher-order image:
+    second order with the confirmed and the tentative planes, third order with the confirmed
+    ones; in each set, planes behind a nearer one (`own` included) explain nothing (see
+    `behind_nearer`). One compiled call for what `behind_nearer` and `explained_as_image`
+    do in four."""
+    return bool(
+        _explained_by_map_kernel(
+            np.asarray(virtual_source, dtype=np.float64), np.asarray(source, dtype=np.float64), float(tolerance_m),
+            np.ascontiguousarray(confirmed, dtype=np.float64).reshape(-1, 4),
+            np.ascontiguousarray(tentative, dtype=np.float64).reshape(-1, 4),
+            np.asarray(position, dtype=np.float64), np.ascontiguousarray(own, dtype=np.float64).reshape(1, 4),
+        )
+    )
+
+
+@njit(cache=True)
+def _explained_by_map_kernel(virtual, source, tolerance, confirmed, tentative, position, own):
+    every = np.concatenate((confirmed, tentative))
+    echoes, sources, tolerances = virtual.reshape(1, 3), source.reshape(1, 3), np.full(1, tolerance)
+    for planes, order in ((every, 2), (confirmed, 3)):
+        behind = _behind_kernel(planes, np.concatenate((planes, own)), position)
+        kept = planes[~behind]
+        if _explained_kernel(echoes, sources, np.ascontiguousarray(kept[:, :3]), np.ascontiguousarray(kept[:, 3]), tolerances, order)[0]:
+            return True
+    return False
+
+
 #: A plane most (this fraction) of whose latest RETIRE_SAMPLE echoes known planes explain as
 #: higher-order images is a phantom: it is not confirmed, or it is retired.
 RETIRE_FRACTION = 0.5
@@ -145,56 +181,53 @@ PREFILTER_COSINE = np.cos(np.deg2rad(30.0))
 PREFILTER_OFFSET_M = 1.5
 
 
-def candidates(world_planes: NDArray[np.float64], pose: gtsam.Pose3, measured: gtsam.OrientedPlane3) -> NDArray[np.int64]:
-    """Indices of the world planes (rows nx, ny, nz, d) roughly like the measured one seen
-    from `pose`: a cheap screen before the Mahalanobis test."""
-    if world_planes.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64)
-    rotation, translation = pose.rotation().matrix(), pose.translation()
-    normals = world_planes[:, :3] @ rotation  # R^T n for each row
-    offsets = world_planes[:, :3] @ translation + world_planes[:, 3]
-    coefficients = measured.planeCoefficients()
-    near = (normals @ coefficients[:3] > PREFILTER_COSINE) & (np.abs(offsets - coefficients[3]) < PREFILTER_OFFSET_M)
-    return np.flatnonzero(near)
-
-
-def mahalanobis2(
-    world_plane: gtsam.OrientedPlane3,
-    pose: gtsam.Pose3,
+def gate_distances(
+    world_planes: NDArray[np.float64],
+    rotation: NDArray[np.float64],
+    translation: NDArray[np.float64],
     pose_covariance: NDArray[np.float64],
-    measured: gtsam.OrientedPlane3,
-    covariance: NDArray[np.float64],
-) -> float:
-    """Squared Mahalanobis distance of a plane measured at `pose` from a world-frame plane,
-    the pose's uncertainty (6 x 6, GTSAM's tangent order) carried into the prediction.
+    wall_points: NDArray[np.float64],
+    covariances: NDArray[np.float64],
+    floor_sigmas: tuple[float, float] = (0.0, 0.0),
+) -> NDArray[np.float64]:
+    """Squared Mahalanobis distances (n, m) of n wall points measured at a pose (robot frame,
+    their 3 x 3 covariances) from m world planes (rows nx, ny, nz, d) seen from that pose.
 
-    Unit3's error vector vanishes for opposite normals as well as equal ones (the floor and
-    the ceiling), so planes whose normals differ by more than a right angle never match."""
-    return predicted_mahalanobis2(predict(world_plane, pose), pose_covariance, measured, covariance)
-
-
-def predict(world_plane: gtsam.OrientedPlane3, pose: gtsam.Pose3) -> tuple[gtsam.OrientedPlane3, NDArray[np.float64]]:
-    """The world plane seen from `pose`, and its Jacobian with respect to the pose (3 x 6)."""
-    d_pose = np.zeros((3, 6), order="F")
-    predicted = world_plane.transform(pose, np.zeros((3, 3), order="F"), d_pose)
-    return predicted, d_pose
-
-
-def predicted_mahalanobis2(
-    prediction: tuple[gtsam.OrientedPlane3, NDArray[np.float64]],
-    pose_covariance: NDArray[np.float64],
-    measured: gtsam.OrientedPlane3,
-    covariance: NDArray[np.float64],
-) -> float:
-    """`mahalanobis2` from a `predict`ion made once for every observation of a step."""
-    predicted, d_pose = prediction
-    if predicted.normal().point3() @ measured.normal().point3() <= 0.0:
-        return np.inf
-    d_error = np.zeros((3, 3), order="F")
-    error = predicted.errorVector(measured, d_error, np.zeros((3, 3), order="F"))
-    jacobian = d_error @ d_pose
-    total = covariance + jacobian @ pose_covariance @ jacobian.T + np.diag(STATE_SIGMAS**2)
-    return float(error @ np.linalg.solve(total, error))
+    The comparison is made on the wall point (-d n of the plane in the robot frame), where the
+    frontend's covariance lives; the pose's uncertainty (6 x 6, GTSAM's tangent order: body
+    rotation, then body translation) is carried in through the Jacobian of the predicted
+    point, and each side's plane uncertainty (STATE_SIGMAS for the landmark, `floor_sigmas`
+    for the measurement: normal in rad, offset in m) becomes |w| sigma across the normal and
+    sigma along it. Planes that are not roughly alike (normals more than 30 degrees apart, so
+    never opposite ones, or offsets 1.5 m apart) are at infinity.
+    """
+    planes = np.asarray(world_planes, dtype=np.float64).reshape(-1, 4)
+    w = np.asarray(wall_points, dtype=np.float64).reshape(-1, 3)
+    if planes.shape[0] == 0 or w.shape[0] == 0:
+        return np.full((w.shape[0], planes.shape[0]), np.inf)
+    normals = planes[:, :3] @ rotation  # R^T n, row-wise: the planes in the robot frame
+    offsets = planes[:, :3] @ translation + planes[:, 3]
+    distance = np.linalg.norm(w, axis=1)
+    measured_normals = -w / distance[:, None]
+    alike = (measured_normals @ normals.T > PREFILTER_COSINE) & (np.abs(offsets[None, :] - distance[:, None]) < PREFILTER_OFFSET_M)
+    if not np.any(alike):
+        return np.full(alike.shape, np.inf)
+    predicted = -offsets[:, None] * normals
+    # a body rotation omega turns the normal by n x omega; a body translation v adds n . v to d
+    jacobian = np.zeros((planes.shape[0], 3, 6))
+    nx, ny, nz = normals.T
+    skew = np.stack([np.stack([0 * nx, -nz, ny], -1), np.stack([nz, 0 * nx, -nx], -1), np.stack([-ny, nx, 0 * nx], -1)], 1)
+    jacobian[:, :, :3] = -offsets[:, None, None] * skew
+    jacobian[:, :, 3:] = -normals[:, :, None] * normals[:, None, :]
+    pose_term = jacobian @ pose_covariance @ np.transpose(jacobian, (0, 2, 1))
+    radial = measured_normals[:, :, None] * measured_normals[:, None, :]
+    normal_variance = floor_sigmas[0] ** 2 + STATE_SIGMAS[0] ** 2
+    offset_variance = floor_sigmas[1] ** 2 + STATE_SIGMAS[2] ** 2
+    plane_term = (distance**2 * normal_variance)[:, None, None] * (np.eye(3) - radial) + offset_variance * radial
+    total = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)[:, None] + pose_term[None] + plane_term[:, None]
+    error = w[:, None, :] - predicted[None, :, :]
+    d2 = np.einsum("nmi,nmi->nm", error, np.linalg.solve(total, error[..., None])[..., 0])
+    return np.where(alike, d2, np.inf)
 
 
 @dataclass(eq=False)  # compared by identity: its fields hold arrays

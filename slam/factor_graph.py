@@ -23,14 +23,12 @@ from slam.association import (
     RETIRE_SAMPLE,
     TENTATIVE_STEPS,
     Sighting,
-    candidates,
-    behind_nearer,
-    explained_as_image,
     Tentative,
+    behind_nearer,
     distinct_poses,
-    mahalanobis2,
-    predict,
-    predicted_mahalanobis2,
+    explained_as_image,
+    explained_by_map,
+    gate_distances,
 )
 from slam.geometry import odometry_sigmas, plane_covariance, plane_from_wall_point, planar_pose, relative_motion
 from slam.incremental import FixedLagSolver, IncrementalSolver, Isam2Solver
@@ -91,7 +89,6 @@ class FactorGraphBackend:
         values.insert(WORLD, gtsam.Pose3())
         self._pending: tuple[gtsam.NonlinearFactorGraph, gtsam.Values] | None = (graph, values)
         self._pose_covariance = np.diag(PRIOR_SIGMAS**2)
-        self._predictions: dict[int, tuple[gtsam.OrientedPlane3, NDArray[np.float64]]] = {}
         self._plane_rows: NDArray[np.float64] | None = None  # the confirmed planes as rows, this step
 
     def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
@@ -108,12 +105,8 @@ class FactorGraphBackend:
             self._poses[self._step] = self._poses[previous].compose(motion)
             values.insert(X(self._step), self._poses[self._step])
             self._pose_covariance = self._pose_covariance + np.diag(sigmas**2)  # predicted, roughly
-        self._predictions.clear()  # the planes as this pose sees them, made when first needed
         self._plane_rows = None
-        spread = np.sqrt(np.diag(self._pose_covariance))
-        for observation in observations:
-            if observation.first_order_confidence >= MIN_CONFIDENCE:
-                self._associate(observation, graph, values, spread)
+        self._associate([o for o in observations if o.first_order_confidence >= MIN_CONFIDENCE], graph, values)
         self._tentative = [t for t in self._tentative if self._step - t.last_step <= TENTATIVE_STEPS]
         new_indices = self._solver.update(graph, values, [WORLD] + [L(key) for key in self._planes], self._step)
         for owner, index in zip(self._owners, new_indices):
@@ -130,61 +123,84 @@ class FactorGraphBackend:
             # they are read back every few steps and whenever a new one joins
             self._read_back()
 
-    def _associate(self, observation: WallObservation, graph, values, spread: NDArray[np.float64]) -> None:
-        """`spread`: the current pose's standard deviations (GTSAM's tangent order)."""
+    def _associate(self, observations: list[WallObservation], graph, values) -> None:
+        """Each observation joins the confirmed plane nearest in Mahalanobis distance inside the
+        gate (all of a step's observations against all planes at once, again after a plane
+        joins), or else, unless known planes explain it, a tentative plane."""
         pose = self._poses[self._step]
-        measured = plane_from_wall_point(observation.wall_point)
-        covariance = plane_covariance(observation.wall_point, observation.covariance) + np.diag(COVARIANCE_FLOOR**2)
+        rotation, translation = pose.rotation().matrix(), pose.translation()
+        wall_points = np.array([o.wall_point for o in observations]).reshape(-1, 3)
+        covariances = np.array([o.covariance for o in observations]).reshape(-1, 3, 3)
+        floor = (COVARIANCE_FLOOR[0], COVARIANCE_FLOOR[2])
+        gate, first, keys = np.zeros((0, 0)), 0, list(self._planes)
+        for i, sighting in enumerate(self._sightings_of(observations, wall_points, covariances, rotation, translation)):
+            if gate.shape[0] == 0:  # at the start, and after a plane joined the map
+                keys, first = list(self._planes), i
+                gate = gate_distances(
+                    self._confirmed_rows(), rotation, translation, self._pose_covariance, wall_points[i:], covariances[i:], floor
+                )
+            distances = gate[i - first]
+            if distances.size and distances.min() < GATE_CHI2:
+                self._add_sighting(graph, sighting, keys[int(np.argmin(distances))])
+            elif self._join_tentative(sighting, wall_points[i], covariances[i], pose, graph, values):
+                gate = np.zeros((0, 0))
+
+    def _sightings_of(self, observations, wall_points, covariances, rotation, translation) -> list[Sighting]:
+        """The step's observations as sightings: measured plane, its covariance in the plane
+        factor's error, image source and loudspeaker in the world, and how near a known
+        higher-order image must come to explain the echo."""
+        if not observations:
+            return []
+        spread = np.sqrt(np.diag(self._pose_covariance))  # GTSAM's tangent order
+        virtual = np.array([o.virtual_source for o in observations])
         # the image source is twice as far out as the wall point, and as uncertain twice over;
         # in the world it also moves with the pose's uncertainty, the heading's times its range
-        pose_spread = np.linalg.norm(observation.virtual_source) * spread[2] + np.hypot(spread[3], spread[4])
-        tolerance = max(EXPLAINED_M, 6.0 * float(np.sqrt(np.trace(observation.covariance))) + 3.0 * pose_spread)
-        sighting = Sighting(
-            self._step, measured, covariance, pose.transformFrom(observation.virtual_source),
-            pose.transformFrom(self._source), tolerance,
-        )
-        keys = list(self._planes)
-        best, best_d2 = None, GATE_CHI2
-        for index in candidates(self._confirmed_rows(), pose, measured):
-            key = keys[index]
-            if key not in self._predictions:
-                self._predictions[key] = predict(self._planes[key], pose)
-            d2 = predicted_mahalanobis2(self._predictions[key], self._pose_covariance, measured, covariance)
-            if d2 < best_d2:
-                best, best_d2 = key, d2
-        if best is not None:
-            self._add_sighting(graph, sighting, best)
-            return
-        world_plane = measured.transform(pose.inverse())
+        pose_spread = np.linalg.norm(virtual, axis=1) * spread[2] + np.hypot(spread[3], spread[4])
+        tolerance = np.maximum(EXPLAINED_M, 6.0 * np.sqrt(np.trace(covariances, axis1=1, axis2=2)) + 3.0 * pose_spread)
+        plane_covariances = plane_covariance(wall_points, covariances) + np.diag(COVARIANCE_FLOOR**2)
+        world_virtual = virtual @ rotation.T + translation
+        source = rotation @ self._source + translation
+        return [
+            Sighting(self._step, plane_from_wall_point(w), c, v, source, float(t))
+            for w, c, v, t in zip(wall_points, plane_covariances, world_virtual, tolerance)
+        ]
+
+    def _join_tentative(self, sighting: Sighting, wall_point, covariance, pose: gtsam.Pose3, graph, values) -> bool:
+        """File an echo no confirmed plane takes: nothing if known planes explain it, else with
+        the nearest tentative plane inside the gate, or as a new one. True if that confirmed
+        a plane (the map changed)."""
+        world_plane = sighting.plane.transform(pose.inverse())
         if self._explained(sighting, world_plane):
-            return
+            return False
         tentative_planes = np.array([t.world_plane.planeCoefficients() for t in self._tentative]).reshape(-1, 4)
-        for index in candidates(tentative_planes, pose, measured):
-            tentative = self._tentative[index]
-            if mahalanobis2(tentative.world_plane, pose, self._pose_covariance, measured, covariance) < GATE_CHI2:
-                tentative.sightings.append(sighting)
-                tentative.last_step = self._step
-                if distinct_poses(tentative.sightings, self._poses) >= CONFIRMATIONS:
-                    # a phantom after all if most of its echoes are images of planes known since
-                    explained = sum(self._explained(s, tentative.world_plane, tentative) for s in tentative.sightings)
-                    if explained >= RETIRE_FRACTION * len(tentative.sightings):
-                        self._tentative.remove(tentative)
-                    else:
-                        self._promote(tentative, graph, values)
-                return
-        self._tentative.append(Tentative(world_plane, [sighting], self._step))
+        distances = gate_distances(
+            tentative_planes, pose.rotation().matrix(), pose.translation(), self._pose_covariance,
+            wall_point, covariance, (COVARIANCE_FLOOR[0], COVARIANCE_FLOOR[2]),
+        )[0]
+        if not (distances.size and distances.min() < GATE_CHI2):
+            self._tentative.append(Tentative(world_plane, [sighting], self._step))
+            return False
+        tentative = self._tentative[int(np.argmin(distances))]
+        tentative.sightings.append(sighting)
+        tentative.last_step = self._step
+        if distinct_poses(tentative.sightings, self._poses) < CONFIRMATIONS:
+            return False
+        # a phantom after all if most of its echoes are images of planes known since
+        explained = sum(self._explained(s, tentative.world_plane, tentative) for s in tentative.sightings)
+        if explained >= RETIRE_FRACTION * len(tentative.sightings):
+            self._tentative.remove(tentative)
+            return False
+        self._promote(tentative, graph, values)
+        return True
 
     def _explained(self, sighting: Sighting, plane: gtsam.OrientedPlane3, exclude: Tentative | None = None) -> bool:
         """Whether known planes explain the echo, seen as `plane`, as a higher-order image:
         second order with the tentative planes too, third order with the confirmed ones."""
-        position = self._poses[self._step].translation()
-        own = plane.planeCoefficients()
-        confirmed = self._confirmed_rows()
-        planes = np.vstack([confirmed, *[t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]])
-        confirmed = confirmed[~behind_nearer(confirmed, position, own)]
-        planes = planes[~behind_nearer(planes, position, own)]
-        v, s, tolerance = sighting.virtual_source, sighting.source, sighting.tolerance_m
-        return bool(explained_as_image(v, s, planes, tolerance) or explained_as_image(v, s, confirmed, tolerance, max_order=3))
+        tentative = [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
+        return explained_by_map(
+            sighting.virtual_source, sighting.source, sighting.tolerance_m, self._confirmed_rows(),
+            np.array(tentative).reshape(-1, 4), self._poses[self._step].translation(), plane.planeCoefficients(),
+        )
 
     def _confirmed_rows(self) -> NDArray[np.float64]:
         """The confirmed planes as rows (nx, ny, nz, d), in the order of `self._planes`; made

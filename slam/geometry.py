@@ -42,12 +42,21 @@ def plane_from_wall_point(wall_point: NDArray[np.float64]) -> gtsam.OrientedPlan
 
 def plane_covariance(wall_point: NDArray[np.float64], covariance: NDArray[np.float64]) -> NDArray[np.float64]:
     """The wall-point covariance (m^2) carried into OrientedPlane3's local coordinates (the
-    normal's two tangent coordinates in Unit3's basis B, then d).
+    normal's two tangent coordinates in Unit3's basis B, then d). Several at once:
+    `wall_point` (n, 3) and `covariance` (n, 3, 3) give (n, 3, 3).
 
     With w the wall point, n = -w / |w| and d = |w|: dn = -(I - n n^T) dw / |w|, whose tangent
-    coordinates are B^T dn = -B^T dw / |w| (B^T n = 0), and dd = n_w^T dw with n_w = w / |w|."""
+    coordinates are B^T dn = -B^T dw / |w| (B^T n = 0), and dd = n_w^T dw with n_w = w / |w|.
+
+    (The plane factor's error, measured.errorVector(predicted), counts the normal with the
+    other sign, which reverses the normal-offset cross terms; carried that way instead, the
+    noisy thesis-room maps came out worse - 0.0112 / 0.0103 / 0.0100 m against 0.0081 /
+    0.0091 / 0.0051 m for seeds 1 to 3 - for a reason not yet found, so this stays as
+    measured best; see tests/slam/test_geometry.py.)"""
     w = np.asarray(wall_point, dtype=np.float64)
-    distance = float(np.linalg.norm(w))
-    basis = gtsam.Unit3(-w / distance).basis()  # 3 x 2
-    jacobian = np.vstack([-basis.T / distance, w[None, :] / distance])
-    return jacobian @ covariance @ jacobian.T
+    points = w.reshape(-1, 3)
+    distance = np.linalg.norm(points, axis=1)
+    bases = np.array([gtsam.Unit3(-p / r).basis() for p, r in zip(points, distance)]).reshape(-1, 3, 2)
+    jacobian = np.concatenate([-np.transpose(bases, (0, 2, 1)), points[:, None, :]], axis=1) / distance[:, None, None]
+    carried = jacobian @ np.asarray(covariance, dtype=np.float64).reshape(-1, 3, 3) @ np.transpose(jacobian, (0, 2, 1))
+    return carried.reshape(w.shape[:-1] + (3, 3))

@@ -64,13 +64,22 @@ class Isam2Solver:
         return 0
 
 
+#: The fixed-lag smoother marginalises poses this many at a time. Marginalising the oldest pose
+#: makes iSAM2 re-eliminate the chain of poses from it up to the planes (it must be eliminated
+#: first), which cost most of a step; new poses are therefore stamped with their step rounded
+#: down to a multiple of this, so they leave the window in batches and most steps marginalise
+#: nothing (the window holds lag to lag + MARGINALIZE_EVERY steps).
+MARGINALIZE_EVERY = 10
+
+
 class FixedLagSolver:
-    def __init__(self, parameters: gtsam.ISAM2Params, lag_steps: int):
+    def __init__(self, parameters: gtsam.ISAM2Params, lag_steps: int, marginalize_every: int = MARGINALIZE_EVERY):
         self._lag = lag_steps
+        self._every = marginalize_every
         self._smoother = gtsam.IncrementalFixedLagSmoother(float(lag_steps), parameters)
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keep: Iterable[int], step: int) -> list[int]:
-        stamps: dict = {int(key): float(step) for key in values.keys()}
+        stamps: dict = {int(key): float(step - step % self._every) for key in values.keys()}
         stamps.update({int(key): float(step) for key in keep})
         self._smoother.update(graph, values, stamps)
         return [int(i) for i in self._smoother.getISAM2Result().getNewFactorsIndices()]

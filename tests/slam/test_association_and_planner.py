@@ -9,11 +9,18 @@ from frontend.array import DEFAULT_ARRAY
 from evaluation.scoring import perimeter_coverage
 from evaluation.simulated_world import SimulatedWorld
 from sim import OdometryNoise, Pose, ShoeboxRoom
-from slam.association import explained_as_image, mahalanobis2, mirror
+from slam.association import STATE_SIGMAS, explained_as_image, gate_distances, mirror
 from slam.factor_graph import FactorGraphBackend
-from slam.geometry import plane_from_wall_point
+from slam.geometry import plane_covariance, plane_from_wall_point
 from slam.loop import run_online
 from slam.planner import plan
+
+
+def _gate(world_plane, pose: gtsam.Pose3, pose_covariance, wall_point, covariance):
+    return gate_distances(
+        np.atleast_2d(world_plane), pose.rotation().matrix(), pose.translation(), pose_covariance,
+        np.atleast_2d(wall_point), covariance[None],
+    )[0, 0]
 
 
 def test_opposite_planes_never_match():
@@ -22,19 +29,76 @@ def test_opposite_planes_never_match():
     ceiling_seen = plane_from_wall_point(np.array([0.0, 0.0, 5.0]))
     assert np.linalg.norm(floor_seen.errorVector(ceiling_seen)) < 1e-9
     origin, still = gtsam.Pose3(), np.eye(6) * 1e-8
-    assert mahalanobis2(floor_seen, origin, still, ceiling_seen, np.eye(3) * 1e-4) == np.inf
-    assert mahalanobis2(floor_seen, origin, still, floor_seen, np.eye(3) * 1e-4) == pytest.approx(0.0)
+    floor = floor_seen.planeCoefficients()
+    assert _gate(floor, origin, still, np.array([0.0, 0.0, 5.0]), np.eye(3) * 1e-4) == np.inf
+    assert _gate(floor, origin, still, np.array([0.0, 0.0, -5.0]), np.eye(3) * 1e-4) == pytest.approx(0.0)
 
 
 def test_pose_uncertainty_widens_the_gate():
     """A wall 3 m ahead seen 0.1 m nearer: far outside the gate for a sure pose, inside it
     for a pose known to 0.1 m."""
-    wall = plane_from_wall_point(np.array([3.0, 0.0, 0.0]))
-    seen = plane_from_wall_point(np.array([2.9, 0.0, 0.0]))
-    measurement = np.diag([1e-6, 1e-6, 1e-6])
-    sure = mahalanobis2(wall, gtsam.Pose3(), np.eye(6) * 1e-10, seen, measurement)
-    unsure = mahalanobis2(wall, gtsam.Pose3(), np.diag([1e-4] * 3 + [1e-2] * 3), seen, measurement)
+    wall = plane_from_wall_point(np.array([3.0, 0.0, 0.0])).planeCoefficients()
+    seen, measurement = np.array([2.9, 0.0, 0.0]), np.diag([1e-6, 1e-6, 1e-6])
+    sure = _gate(wall, gtsam.Pose3(), np.eye(6) * 1e-10, seen, measurement)
+    unsure = _gate(wall, gtsam.Pose3(), np.diag([1e-4] * 3 + [1e-2] * 3), seen, measurement)
     assert sure > 16.3 > unsure
+
+
+def test_the_gate_agrees_with_gtsams_plane_error_to_first_order():
+    """The gate on wall points against the same test made with GTSAM's own plane algebra:
+    OrientedPlane3.transform and errorVector with their Jacobians, the observation's
+    covariance carried into that error's convention (small errors: first order)."""
+    rng = np.random.default_rng(8)
+    for trial in range(20):
+        pose = gtsam.Pose3(gtsam.Rot3.Yaw(rng.uniform(-3, 3)), rng.uniform(0, 5, 3))
+        normal = rng.normal(size=3)
+        normal /= np.linalg.norm(normal)
+        world = gtsam.OrientedPlane3(gtsam.Unit3(normal), float(-normal @ pose.translation() + rng.uniform(1, 6)))
+        seen = world.transform(pose)
+        true_point = -seen.distance() * seen.normal().point3()
+        a = rng.normal(size=(3, 3)) * 3e-3
+        point_covariance = a @ a.T + np.eye(3) * 1e-6
+        b = rng.normal(size=(6, 6)) * 3e-3
+        pose_covariance = b @ b.T + np.eye(6) * 1e-8
+        wall_point = true_point + rng.multivariate_normal(np.zeros(3), point_covariance)
+        ours = gate_distances(
+            world.planeCoefficients()[None], pose.rotation().matrix(), pose.translation(), pose_covariance,
+            wall_point[None], point_covariance[None],
+        )[0, 0]
+        measured = plane_from_wall_point(wall_point)
+        d_pose = np.zeros((3, 6), order="F")
+        predicted = world.transform(pose, np.zeros((3, 3), order="F"), d_pose)
+        d_error = np.zeros((3, 3), order="F")
+        error = predicted.errorVector(measured, d_error, np.zeros((3, 3), order="F"))
+        jacobian = d_error @ d_pose
+        flip = np.diag([-1.0, -1.0, 1.0])  # into errorVector's convention (tests/slam/test_geometry.py)
+        total = (
+            flip @ plane_covariance(wall_point, point_covariance) @ flip + jacobian @ pose_covariance @ jacobian.T
+            + np.diag(STATE_SIGMAS**2)
+        )
+        reference = error @ np.linalg.solve(total, error)
+        assert ours == pytest.approx(reference, rel=0.05, abs=0.05)
+
+
+def test_the_predicted_wall_point_moves_with_the_pose_as_its_jacobian_says():
+    """Against GTSAM's retraction of the pose (numerically), the Jacobian the gate uses."""
+    from slam.association import gate_distances as _unused  # noqa: F401 (the module under test)
+
+    pose = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 1.1), np.array([1.0, 2.0, 0.5]))
+    world = gtsam.OrientedPlane3(gtsam.Unit3(np.array([0.3, -0.9, 0.3])), 4.0)
+
+    def wall_point(p):
+        seen = world.transform(p)
+        return -seen.distance() * seen.normal().point3()
+
+    seen = world.transform(pose)
+    n, d = seen.normal().point3(), seen.distance()
+    skew = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+    analytic = np.hstack([-d * skew, -np.outer(n, n)])
+    numeric = np.column_stack([
+        (wall_point(pose.retract(e * 1e-6)) - wall_point(pose.retract(-e * 1e-6))) / 2e-6 for e in np.eye(6)
+    ])
+    np.testing.assert_allclose(analytic, numeric, atol=1e-6)
 
 
 def test_a_corner_echo_is_explained_by_its_two_walls():
@@ -102,6 +166,33 @@ def test_image_search_agrees_with_every_chain_of_distinct_planes_enumerated():
         expected = [brute_force(v, s, order) for v, s in zip(virtual, sources)]
         assert explained_as_image(virtual, sources, planes, 0.05, max_order=order).tolist() == expected
         assert 0 < sum(expected) < 40
+
+
+def test_the_maps_explanation_is_the_two_searches_it_stands_for():
+    """explained_by_map (one compiled call) against behind_nearer and explained_as_image."""
+    from slam.association import behind_nearer, explained_by_map
+
+    rng = np.random.default_rng(9)
+    box = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [-1.0, 0, 0, 6.0], [0, -1.0, 0, 5.0], [0, 0, 1.0, 0], [0, 0, -1.0, 3.0]])
+    answers = []
+    for trial in range(60):
+        position = rng.uniform([0.5, 0.5, 0.5], [5.5, 4.5, 2.5])
+        confirmed, tentative = box[rng.permutation(6)[:4]], box[rng.permutation(6)[:2]] + [0, 0, 0, rng.uniform(-0.5, 0.5)]
+        planes = [confirmed, tentative][trial % 2]
+        chain = rng.permutation(len(planes))[: 2 + trial % 2]
+        image = position
+        for j in chain:
+            image = mirror(image, planes[j])
+        image = image + rng.normal(0, 0.05, 3)
+        own = box[rng.integers(6)]
+        every = np.vstack([confirmed, tentative])
+        expected = bool(
+            explained_as_image(image, position, every[~behind_nearer(every, position, own)], 0.1)
+            or explained_as_image(image, position, confirmed[~behind_nearer(confirmed, position, own)], 0.1, max_order=3)
+        )
+        assert explained_by_map(image, position, 0.1, confirmed, tentative, position, own) == expected
+        answers.append(expected)
+    assert 0 < sum(answers) < 60
 
 
 def test_exploration_maps_the_six_planes_and_no_phantom():

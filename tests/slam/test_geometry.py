@@ -24,14 +24,30 @@ def test_plane_from_wall_point_follows_the_design_convention():
 
 
 def test_plane_covariance_by_monte_carlo():
+    """In OrientedPlane3's local coordinates, cross terms included."""
     rng = np.random.default_rng(1)
     point = np.array([2.0, -1.0, 0.5])
-    covariance = np.diag([1e-4, 4e-4, 2.5e-5])
+    covariance = np.array([[1e-4, 1.5e-4, 0.0], [1.5e-4, 4e-4, 5e-5], [0.0, 5e-5, 2.5e-5]])
     base = plane_from_wall_point(point)
     samples = rng.multivariate_normal(point, covariance, 20000)
     local = np.array([base.localCoordinates(plane_from_wall_point(p)) for p in samples])
     predicted = plane_covariance(point, covariance)
-    assert np.linalg.norm(np.cov(local.T) - predicted) < 0.05 * np.linalg.norm(predicted)
+    np.testing.assert_allclose(np.cov(local.T), predicted, atol=0.03 * np.abs(predicted).max())
+
+
+def test_the_factors_error_counts_the_normal_the_other_way_known_and_kept():
+    """The plane factor's error, measured.errorVector(predicted), has the normal-offset cross
+    terms of plane_covariance reversed (Monte Carlo). Carried in its convention the noisy maps
+    were worse (slam/geometry.py); this pins the finding so a change to either side shows."""
+    rng = np.random.default_rng(1)
+    point = np.array([2.0, -1.0, 0.5])
+    covariance = np.array([[1e-4, 1.5e-4, 0.0], [1.5e-4, 4e-4, 5e-5], [0.0, 5e-5, 2.5e-5]])
+    true = plane_from_wall_point(point)
+    samples = rng.multivariate_normal(point, covariance, 20000)
+    errors = np.array([plane_from_wall_point(p).errorVector(true) for p in samples])
+    flip = np.diag([-1.0, -1.0, 1.0])
+    predicted = flip @ plane_covariance(point, covariance) @ flip
+    np.testing.assert_allclose(np.cov(errors.T), predicted, atol=0.03 * np.abs(predicted).max())
 
 
 @pytest.mark.parametrize("point", [[2.0, -1.0, 0.5], [0.0, 0.0, -5.0], [-8.5, 0.1, 0.0]])

@@ -44,6 +44,14 @@ def test_zero_at_the_truth_and_the_built_in_error_to_first_order():
     np.testing.assert_allclose(ours, -builtin, atol=1e-5)
 
 
+def test_the_error_is_the_measured_planes_error_vector_to_the_prediction():
+    """What slam.geometry.plane_covariance assumes: error = measured.errorVector(predicted)."""
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, SIGMA)
+    pose, plane, measured = random_case(spread=0.05)
+    error = anchored_plane_factor(measured, noise, 0, 1, 2).unwhitenedError(values_of(pose, plane))
+    np.testing.assert_allclose(error, measured.errorVector(plane.transform(pose)), atol=1e-9)
+
+
 @pytest.mark.parametrize("case", range(20))
 def test_jacobians_match_numerical_derivatives(case):
     pose, plane, measured = random_case()
