@@ -311,13 +311,18 @@ def expected_threshold(noise: float, rir: NDArray[np.float64]) -> float:
 
 
 def _with_expected(row, index, times, low, start, end, sidelobes):
-    """`index` joined by the local maxima above `low` near the expected arrival `times`."""
-    found = [index]
-    for time in times[np.isfinite(times)]:
-        lo, hi = max(int(np.floor(time)) - EXPECTED_WINDOW, start), min(int(np.ceil(time)) + EXPECTED_WINDOW + 1, end)
-        if hi > lo:
-            found.append(local_maxima(row, low, lo, hi, sidelobes))
-    return np.unique(np.concatenate(found))
+    """`index` joined by the local maxima above `low` near the expected arrival `times`
+    (within EXPECTED_WINDOW samples: floor(t) - W <= k <= ceil(t) + W)."""
+    times = times[np.isfinite(times)]
+    if times.size == 0:
+        return index
+    candidates = local_maxima(row, low, start, end, sidelobes)
+    near = np.any(
+        (candidates[:, None] >= np.floor(times)[None, :] - EXPECTED_WINDOW)
+        & (candidates[:, None] <= np.ceil(times)[None, :] + EXPECTED_WINDOW),
+        axis=1,
+    )
+    return np.union1d(index, candidates[near])
 
 
 def _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, start, end):

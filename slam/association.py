@@ -201,33 +201,66 @@ def gate_distances(
     sigma along it. Planes that are not roughly alike (normals more than 30 degrees apart, so
     never opposite ones, or offsets 1.5 m apart) are at infinity.
     """
-    planes = np.asarray(world_planes, dtype=np.float64).reshape(-1, 4)
-    w = np.asarray(wall_points, dtype=np.float64).reshape(-1, 3)
-    if planes.shape[0] == 0 or w.shape[0] == 0:
-        return np.full((w.shape[0], planes.shape[0]), np.inf)
-    normals = planes[:, :3] @ rotation  # R^T n, row-wise: the planes in the robot frame
-    offsets = planes[:, :3] @ translation + planes[:, 3]
-    distance = np.linalg.norm(w, axis=1)
-    measured_normals = -w / distance[:, None]
-    alike = (measured_normals @ normals.T > PREFILTER_COSINE) & (np.abs(offsets[None, :] - distance[:, None]) < PREFILTER_OFFSET_M)
-    if not np.any(alike):
-        return np.full(alike.shape, np.inf)
-    predicted = -offsets[:, None] * normals
-    # a body rotation omega turns the normal by n x omega; a body translation v adds n . v to d
-    jacobian = np.zeros((planes.shape[0], 3, 6))
-    nx, ny, nz = normals.T
-    skew = np.stack([np.stack([0 * nx, -nz, ny], -1), np.stack([nz, 0 * nx, -nx], -1), np.stack([-ny, nx, 0 * nx], -1)], 1)
-    jacobian[:, :, :3] = -offsets[:, None, None] * skew
-    jacobian[:, :, 3:] = -normals[:, :, None] * normals[:, None, :]
-    pose_term = jacobian @ pose_covariance @ np.transpose(jacobian, (0, 2, 1))
-    radial = measured_normals[:, :, None] * measured_normals[:, None, :]
+    planes = np.ascontiguousarray(world_planes, dtype=np.float64).reshape(-1, 4)
+    w = np.ascontiguousarray(wall_points, dtype=np.float64).reshape(-1, 3)
     normal_variance = floor_sigmas[0] ** 2 + STATE_SIGMAS[0] ** 2
     offset_variance = floor_sigmas[1] ** 2 + STATE_SIGMAS[2] ** 2
-    plane_term = (distance**2 * normal_variance)[:, None, None] * (np.eye(3) - radial) + offset_variance * radial
-    total = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)[:, None] + pose_term[None] + plane_term[:, None]
-    error = w[:, None, :] - predicted[None, :, :]
-    d2 = np.einsum("nmi,nmi->nm", error, np.linalg.solve(total, error[..., None])[..., 0])
-    return np.where(alike, d2, np.inf)
+    return _gate_kernel(
+        planes, np.ascontiguousarray(rotation, dtype=np.float64), np.asarray(translation, dtype=np.float64),
+        np.ascontiguousarray(pose_covariance, dtype=np.float64), w,
+        np.ascontiguousarray(covariances, dtype=np.float64).reshape(-1, 3, 3), normal_variance, offset_variance,
+    )
+
+
+@njit(cache=True)
+def _gate_kernel(planes, rotation, translation, pose_covariance, w, covariances, normal_variance, offset_variance):
+    n_points, n_planes = w.shape[0], planes.shape[0]
+    d2 = np.full((n_points, n_planes), np.inf)
+    jacobian, total, error = np.empty((3, 6)), np.empty((3, 3)), np.empty(3)
+    for j in range(n_planes):
+        # the plane in the robot frame: R^T n and n . t + d
+        normal = np.zeros(3)
+        offset = planes[j, 3]
+        for r in range(3):
+            offset += planes[j, r] * translation[r]
+            for c in range(3):
+                normal[r] += rotation[c, r] * planes[j, c]
+        # a body rotation omega turns the normal by n x omega; a body translation v adds n . v
+        # to d; the predicted wall point is -d n
+        skew = ((0.0, -normal[2], normal[1]), (normal[2], 0.0, -normal[0]), (-normal[1], normal[0], 0.0))
+        for r in range(3):
+            for c in range(3):
+                jacobian[r, c] = -offset * skew[r][c]
+                jacobian[r, 3 + c] = -normal[r] * normal[c]
+        pose_term = jacobian @ pose_covariance @ jacobian.T
+        for i in range(n_points):
+            distance = np.sqrt(w[i, 0] ** 2 + w[i, 1] ** 2 + w[i, 2] ** 2)
+            cosine = -(w[i, 0] * normal[0] + w[i, 1] * normal[1] + w[i, 2] * normal[2]) / distance
+            if cosine <= PREFILTER_COSINE or abs(offset - distance) >= PREFILTER_OFFSET_M:
+                continue
+            for r in range(3):
+                error[r] = w[i, r] + offset * normal[r]
+                for c in range(3):
+                    radial = w[i, r] * w[i, c] / distance**2
+                    across = (1.0 if r == c else 0.0) - radial
+                    total[r, c] = covariances[i, r, c] + pose_term[r, c] + distance**2 * normal_variance * across + offset_variance * radial
+            d2[i, j] = _mahalanobis3(total, error)
+    return d2
+
+
+@njit(cache=True)
+def _mahalanobis3(s, e):
+    """e^T s^-1 e for a symmetric positive definite 3 x 3 s, by its Cholesky factor."""
+    l00 = np.sqrt(s[0, 0])
+    l10 = s[1, 0] / l00
+    l20 = s[2, 0] / l00
+    l11 = np.sqrt(s[1, 1] - l10 * l10)
+    l21 = (s[2, 1] - l20 * l10) / l11
+    l22 = np.sqrt(s[2, 2] - l20 * l20 - l21 * l21)
+    y0 = e[0] / l00
+    y1 = (e[1] - l10 * y0) / l11
+    y2 = (e[2] - l20 * y0 - l21 * y1) / l22
+    return y0 * y0 + y1 * y1 + y2 * y2
 
 
 @dataclass(eq=False)  # compared by identity: its fields hold arrays

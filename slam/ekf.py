@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from numba import njit
 from numpy.typing import NDArray
 
 from frontend.array import DEFAULT_ARRAY
@@ -55,26 +56,48 @@ class _Sighting:
     echo: _Echo
 
 
+@njit(cache=True)
 def _wrap(angle):
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def measurement(observation: WallObservation) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(alpha_r, d_r) of a wall in the robot frame and its 2 x 2 covariance, by a
-    central-difference Jacobian of the wall point (its covariance is the frontend's)."""
+    """(alpha_r, d_r) of a wall in the robot frame and its 2 x 2 covariance, the frontend's
+    wall-point covariance carried through the Jacobian of alpha = atan2(-y, -x), d = |(x, y)|:
+    d alpha = (-y dx + x dy) / r^2, dd = (x dx + y dy) / r."""
+    x, y, _ = observation.wall_point
+    r2 = x * x + y * y
+    r = np.sqrt(r2)
+    jacobian = np.array([[-y / r2, x / r2, 0.0], [x / r, y / r, 0.0]])
+    z = np.array([np.arctan2(-y, -x), r])
+    return z, jacobian @ observation.covariance @ jacobian.T + np.diag(MEASUREMENT_FLOOR**2)
 
-    def z_of(point):
-        return np.array([np.arctan2(-point[1], -point[0]), np.hypot(point[0], point[1])])
 
-    point = observation.wall_point
-    jacobian = np.empty((2, 3))
-    for axis in range(3):
-        delta = np.zeros(3)
-        delta[axis] = 1e-6
-        difference = z_of(point + delta) - z_of(point - delta)
-        difference[0] = _wrap(difference[0])
-        jacobian[:, axis] = difference / 2e-6
-    return z_of(point), jacobian @ observation.covariance @ jacobian.T + np.diag(MEASUREMENT_FLOOR**2)
+@njit(cache=True)
+def _gate_walls(x, p, z, covariance):
+    """Each wall's Jacobian touches only x, y, heading and its own (alpha, d), so
+    S = H P H^T + R is formed from those five rows and columns of P; S is 2 x 2."""
+    walls = (x.size - 3) // 2
+    d2 = np.empty(walls)
+    index, h = np.empty(5, dtype=np.int64), np.zeros((2, 5))
+    index[0], index[1], index[2] = 0, 1, 2
+    for w in range(walls):
+        alpha, d = x[3 + 2 * w], x[4 + 2 * w]
+        c, s = np.cos(alpha), np.sin(alpha)
+        u = _wrap(z[0] - _wrap(alpha - x[2]))
+        v = z[1] - (c * x[0] + s * x[1] + d)
+        index[3], index[4] = 3 + 2 * w, 4 + 2 * w
+        h[0, 2], h[0, 3] = -1.0, 1.0
+        h[1, 0], h[1, 1], h[1, 3], h[1, 4] = c, s, -s * x[0] + c * x[1], 1.0
+        total = covariance.copy()
+        for r in range(2):
+            for q in range(2):
+                for i in range(5):
+                    for j in range(5):
+                        total[r, q] += h[r, i] * p[index[i], index[j]] * h[q, j]
+        a, b, e = total[0, 0], total[0, 1], total[1, 1]
+        d2[w] = (e * u * u - 2.0 * b * u * v + a * v * v) / (a * e - b * b)
+    return d2
 
 
 class _PlanarEKF(ExtendedKalmanFilter):
@@ -173,20 +196,7 @@ class EkfBackend:
     def _mahalanobis2(self, z, covariance) -> NDArray[np.float64]:
         """Squared Mahalanobis distance of the measurement z from every wall in the state,
         the same innovation and Jacobian as `_h`, all walls at once."""
-        x, p = self._filter.x[:, 0], self._filter.P
-        alpha, d = x[3::2], x[4::2]
-        c, s = np.cos(alpha), np.sin(alpha)
-        innovation = np.stack([_wrap(z[0] - _wrap(alpha - x[2])), z[1] - (c * x[0] + s * x[1] + d)], axis=1)
-        walls = alpha.size
-        h = np.zeros((walls, 2, self._filter.dim_x))
-        h[:, 0, 2] = -1.0
-        h[:, 1, 0], h[:, 1, 1] = c, s
-        rows = np.arange(walls)
-        h[rows, 0, 3 + 2 * rows] = 1.0
-        h[rows, 1, 3 + 2 * rows] = -s * x[0] + c * x[1]
-        h[rows, 1, 4 + 2 * rows] = 1.0
-        total = h @ p @ np.transpose(h, (0, 2, 1)) + covariance
-        return np.einsum("wi,wi->w", innovation, np.linalg.solve(total, innovation[..., None])[..., 0])
+        return _gate_walls(self._filter.x[:, 0].copy(), self._filter.P, np.asarray(z, dtype=np.float64), np.asarray(covariance, dtype=np.float64))
 
     def _update(self, wall: int, z, covariance) -> None:
         hx, jacobian = self._h(wall)

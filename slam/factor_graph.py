@@ -30,7 +30,7 @@ from slam.association import (
     explained_by_map,
     gate_distances,
 )
-from slam.geometry import odometry_sigmas, plane_covariance, plane_from_wall_point, planar_pose, relative_motion
+from slam.geometry import odometry_sigmas, plane_covariance, planar_pose, relative_motion
 from slam.incremental import FixedLagSolver, IncrementalSolver, Isam2Solver
 from slam.plane_factor import anchored_plane_factor, plane_prior
 
@@ -61,6 +61,7 @@ class FactorGraphBackend:
         lag_steps: int | None = DEFAULT_LAG_STEPS,
     ):
         self._source = np.asarray(source, dtype=np.float64)
+        self._huber = gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K)  # one loss, shared by the factors
         parameters = gtsam.ISAM2Params()
         parameters.setRelinearizeThreshold(0.01)
         # Every pose sees the same few planes, so plain iSAM2's cost per step grows with the run.
@@ -132,18 +133,22 @@ class FactorGraphBackend:
         wall_points = np.array([o.wall_point for o in observations]).reshape(-1, 3)
         covariances = np.array([o.covariance for o in observations]).reshape(-1, 3, 3)
         floor = (COVARIANCE_FLOOR[0], COVARIANCE_FLOOR[2])
-        gate, first, keys = np.zeros((0, 0)), 0, list(self._planes)
+        nearest: list[int | None] = []  # the confirmed plane each observation joins, from `first` on
+        first = 0
         for i, sighting in enumerate(self._sightings_of(observations, wall_points, covariances, rotation, translation)):
-            if gate.shape[0] == 0:  # at the start, and after a plane joined the map
+            if i - first == len(nearest):  # at the start, and after a plane joined the map
                 keys, first = list(self._planes), i
                 gate = gate_distances(
                     self._confirmed_rows(), rotation, translation, self._pose_covariance, wall_points[i:], covariances[i:], floor
                 )
-            distances = gate[i - first]
-            if distances.size and distances.min() < GATE_CHI2:
-                self._add_sighting(graph, sighting, keys[int(np.argmin(distances))])
+                best = np.argmin(gate, axis=1) if gate.shape[1] else np.zeros(gate.shape[0], dtype=np.int64)
+                inside = gate[np.arange(gate.shape[0]), best] < GATE_CHI2 if gate.shape[1] else np.zeros(gate.shape[0], bool)
+                nearest = [keys[b] if ok else None for b, ok in zip(best.tolist(), inside.tolist())]
+            key = nearest[i - first]
+            if key is not None:
+                self._add_sighting(graph, sighting, key)
             elif self._join_tentative(sighting, wall_points[i], covariances[i], pose, graph, values):
-                gate = np.zeros((0, 0))
+                nearest = nearest[: i - first + 1]  # the rest again, against the new map
 
     def _sightings_of(self, observations, wall_points, covariances, rotation, translation) -> list[Sighting]:
         """The step's observations as sightings: measured plane, its covariance in the plane
@@ -157,12 +162,15 @@ class FactorGraphBackend:
         # in the world it also moves with the pose's uncertainty, the heading's times its range
         pose_spread = np.linalg.norm(virtual, axis=1) * spread[2] + np.hypot(spread[3], spread[4])
         tolerance = np.maximum(EXPLAINED_M, 6.0 * np.sqrt(np.trace(covariances, axis1=1, axis2=2)) + 3.0 * pose_spread)
-        plane_covariances = plane_covariance(wall_points, covariances) + np.diag(COVARIANCE_FLOOR**2)
+        distance = np.linalg.norm(wall_points, axis=1)
+        normals = [gtsam.Unit3(n) for n in -wall_points / distance[:, None]]  # as plane_from_wall_point
+        bases = np.array([n.basis() for n in normals])
+        plane_covariances = plane_covariance(wall_points, covariances, bases) + np.diag(COVARIANCE_FLOOR**2)
         world_virtual = virtual @ rotation.T + translation
         source = rotation @ self._source + translation
         return [
-            Sighting(self._step, plane_from_wall_point(w), c, v, source, float(t))
-            for w, c, v, t in zip(wall_points, plane_covariances, world_virtual, tolerance)
+            Sighting(self._step, gtsam.OrientedPlane3(n, float(d)), c, v, source, float(t))
+            for n, d, c, v, t in zip(normals, distance, plane_covariances, world_virtual, tolerance)
         ]
 
     def _join_tentative(self, sighting: Sighting, wall_point, covariance, pose: gtsam.Pose3, graph, values) -> bool:
@@ -255,10 +263,9 @@ class FactorGraphBackend:
         entries = [(s.pose_index, _wall_point(s.plane)) for sightings in self._sightings.values() for s in sightings]
         return sorted(entries, key=lambda entry: entry[0])
 
-    @staticmethod
-    def _factor(measured: gtsam.OrientedPlane3, covariance, pose_index: int, key: int) -> gtsam.NonlinearFactor:
-        gaussian = gtsam.noiseModel.Gaussian.Covariance(covariance + np.eye(3) * 1e-12)
-        robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gaussian)
+    def _factor(self, measured: gtsam.OrientedPlane3, covariance, pose_index: int, key: int) -> gtsam.NonlinearFactor:
+        gaussian = gtsam.noiseModel.Gaussian.Covariance(covariance)  # positive definite: floored
+        robust = gtsam.noiseModel.Robust.Create(self._huber, gaussian)
         return anchored_plane_factor(measured, robust, X(pose_index), WORLD, L(key))
 
     def _read_back(self) -> None:

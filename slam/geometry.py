@@ -40,10 +40,13 @@ def plane_from_wall_point(wall_point: NDArray[np.float64]) -> gtsam.OrientedPlan
     return gtsam.OrientedPlane3(gtsam.Unit3(-np.asarray(wall_point) / distance), distance)
 
 
-def plane_covariance(wall_point: NDArray[np.float64], covariance: NDArray[np.float64]) -> NDArray[np.float64]:
+def plane_covariance(
+    wall_point: NDArray[np.float64], covariance: NDArray[np.float64], bases: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
     """The wall-point covariance (m^2) carried into OrientedPlane3's local coordinates (the
     normal's two tangent coordinates in Unit3's basis B, then d). Several at once:
-    `wall_point` (n, 3) and `covariance` (n, 3, 3) give (n, 3, 3).
+    `wall_point` (n, 3) and `covariance` (n, 3, 3) give (n, 3, 3). `bases` (n, 3, 2), the
+    measured normals' Unit3 bases, if the caller has them already.
 
     With w the wall point, n = -w / |w| and d = |w|: dn = -(I - n n^T) dw / |w|, whose tangent
     coordinates are B^T dn = -B^T dw / |w| (B^T n = 0), and dd = n_w^T dw with n_w = w / |w|.
@@ -56,7 +59,9 @@ def plane_covariance(wall_point: NDArray[np.float64], covariance: NDArray[np.flo
     w = np.asarray(wall_point, dtype=np.float64)
     points = w.reshape(-1, 3)
     distance = np.linalg.norm(points, axis=1)
-    bases = np.array([gtsam.Unit3(-p / r).basis() for p, r in zip(points, distance)]).reshape(-1, 3, 2)
+    if bases is None:
+        bases = np.array([gtsam.Unit3(-p / r).basis() for p, r in zip(points, distance)])
+    bases = np.asarray(bases).reshape(-1, 3, 2)
     jacobian = np.concatenate([-np.transpose(bases, (0, 2, 1)), points[:, None, :]], axis=1) / distance[:, None, None]
     carried = jacobian @ np.asarray(covariance, dtype=np.float64).reshape(-1, 3, 3) @ np.transpose(jacobian, (0, 2, 1))
     return carried.reshape(w.shape[:-1] + (3, 3))

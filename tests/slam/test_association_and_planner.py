@@ -310,6 +310,27 @@ def test_the_ekf_gate_is_the_innovation_of_its_measurement_model():
     np.testing.assert_allclose(backend._mahalanobis2(z, r), expected, rtol=1e-10)
 
 
+def test_the_ekf_measurement_jacobian_against_central_differences():
+    from frontend.observe import WallObservation
+    from slam.ekf import MEASUREMENT_FLOOR, measurement
+
+    rng = np.random.default_rng(6)
+    for point in ([2.0, -1.0, 0.5], [-0.3, 4.0, 0.0], [-3.0, -0.2, -1.0]):
+        point = np.array(point)
+        a = rng.normal(size=(3, 3)) * 1e-2
+        covariance = a @ a.T
+        normal = -point / np.linalg.norm(point)
+        observation = WallObservation(normal, float(np.linalg.norm(point)), covariance, 2 * point, np.zeros(4))
+        z, carried = measurement(observation)
+
+        def z_of(p):
+            return np.array([np.arctan2(-p[1], -p[0]), np.hypot(p[0], p[1])])
+
+        jacobian = np.column_stack([(z_of(point + e * 1e-6) - z_of(point - e * 1e-6)) / 2e-6 for e in np.eye(3)])
+        np.testing.assert_allclose(z, z_of(point))
+        np.testing.assert_allclose(carried, jacobian @ covariance @ jacobian.T + np.diag(MEASUREMENT_FLOOR**2), rtol=1e-6)
+
+
 def test_the_ekf_confirms_a_wall_behind_an_unconfirmed_one():
     """A wall seen three times from only two places stays tentative, ahead of one seen from
     three places, which is confirmed: dropping that one from the tentative list once compared
