@@ -142,8 +142,6 @@ def group_consistent(
     if index.shape[0] == 0:
         return _empty_groups(n_channels)
     times = np.stack([delays_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
-    sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
-    located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
     amps = np.abs(np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1))
     # One source's echo falls off as 1 / path, so amplitude x path is alike in every channel;
     # where two or three echoes of equal path arrive together the peak holds that many times
@@ -151,33 +149,34 @@ def group_consistent(
     strength = amps * times
     ratio = strength / strength.min(axis=1, keepdims=True)
     echoes = np.where(ratio >= MERGED_AMPLITUDE_RATIO, np.clip(np.rint(ratio), 2, MAX_MERGED), 1)
-    merged = echoes > 1
     single = np.log(strength / echoes)
     allowed = np.full(single.shape[:1] + (n_channels, n_channels), np.log(AMPLITUDE_SPREAD))
     if amplitude_sigmas is not None:
         relative = np.stack([amplitude_sigmas[ch][index[:, ch]] for ch in range(n_channels)], axis=1) / np.maximum(amps, 1e-300)
         allowed = allowed + AMPLITUDE_SIGMAS * np.hypot(relative[:, :, None], relative[:, None, :])
     consistent = np.all(np.abs(single[:, :, None] - single[:, None, :]) <= allowed, axis=(1, 2))
-    passed = np.flatnonzero((located.chi2 <= chi2_gate) & consistent)
-    passed = passed[np.argsort(located.chi2[passed])].tolist()
-    peaks_of = index.tolist()
-    echoes_of = echoes.astype(int).tolist()
+    # only combinations whose amplitudes agree are located
+    index, times, echoes = index[consistent], times[consistent], echoes[consistent]
+    merged = echoes > 1
+    sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
+    located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
+    passed = np.flatnonzero(located.chi2 <= chi2_gate)
+    passed = passed[np.argsort(located.chi2[passed])]
+    candidates = zip(passed.tolist(), index[passed].tolist(), echoes[passed].astype(int).tolist())
     uses: list[dict[int, int]] = [{} for _ in range(n_channels)]  # peak -> groups holding it
     uses_merged: list[dict[int, bool]] = [{} for _ in range(n_channels)]
     chosen: list[int] = []
-    for c in passed:
-        held = [uses[ch].get(peak, 0) for ch, peak in enumerate(peaks_of[c])]
+    for c, peaks, echoes_in in candidates:
+        held = [uses[ch].get(peak, 0) for ch, peak in enumerate(peaks)]
         # a peak serves one group, or as many as the merged echoes all its groups see in it
-        if any(h >= echoes_of[c][ch] for ch, h in enumerate(held)):
+        if any(h >= echoes_in[ch] for ch, h in enumerate(held)):
             continue
-        if any(h >= 1 for h in held) and not all(
-            uses_merged[ch].get(peak, False) for ch, peak in enumerate(peaks_of[c]) if held[ch] >= 1
-        ):
+        if any(h >= 1 for h in held) and not all(uses_merged[ch].get(peak, False) for ch, peak in enumerate(peaks) if held[ch] >= 1):
             continue
         chosen.append(c)
-        for ch, peak in enumerate(peaks_of[c]):
+        for ch, peak in enumerate(peaks):
             uses[ch][peak] = held[ch] + 1
-            uses_merged[ch][peak] = echoes_of[c][ch] > 1
+            uses_merged[ch][peak] = echoes_in[ch] > 1
     order = np.array(chosen, dtype=np.int64)
     order = order[np.argsort(times[order].mean(axis=1))] if order.size else order
     result = Located(located.positions[order], located.covariances[order], located.chi2[order])
