@@ -115,13 +115,12 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
 
 
 @njit(cache=True)
-def _cluster_pulses(first, size, t, bandwidth, g, slope, support):
+def _cluster_pulses(first, size, t, centres, bandwidth, g, slope, support):
     """Each pulse of a cluster on the cluster's samples first .. first + size - 1: its values,
-    slopes and support (the 5 samples around its rounded delay) into (m, size) arrays."""
+    slopes and support (the 5 samples around its centre) into (m, size) arrays."""
     for i in range(t.size):
-        centre = np.rint(t[i])
         for j in range(size):
-            inside = abs(first + j - centre) <= HALF_WIDTH
+            inside = abs(first + j - centres[i]) <= HALF_WIDTH
             g[i, j], slope[i, j] = sinc_at(first + j - t[i], bandwidth) if inside else (0.0, 0.0)
             support[i, j] = 1.0 if inside else 0.0
 
@@ -152,21 +151,20 @@ def _solve_in_place(a, b):
 
 
 @njit(cache=True)
-def _fit_cluster(rir, t, a, bandwidth):
-    """Joint Gauss-Newton on (A, tau) of a cluster of pulses whose supports overlap, from
-    their separate fits (t, a; updated in place). Returns each pulse's share of the residual
-    (its energy on the pulse's support)."""
+def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
+    """Joint Gauss-Newton on (A, tau) of a cluster's pulses (t, a updated in place), each on
+    the 5 samples around its centre: round(tau) as it moves, or, `pinned`, the given centres,
+    tau kept within half a sample of them. Returns the residual energy over the cluster's
+    samples and each pulse's share of it (on its own support)."""
     m = t.size
-    first, last = np.rint(t[0]), np.rint(t[0])
-    for i in range(m):
-        first, last = min(first, np.rint(t[i])), max(last, np.rint(t[i]))
-    first = int(first) - HALF_WIDTH
-    size = int(last) + HALF_WIDTH - first + 1
     g, slope, support = np.empty((m, size)), np.empty((m, size)), np.empty((m, size))
     jacobian, residual = np.empty((2 * m, size)), np.empty(size)
     normal, step = np.empty((2 * m, 2 * m)), np.empty(2 * m)
     for iteration in range(CLUSTER_ITERATIONS + 1):
-        _cluster_pulses(first, size, t, bandwidth, g, slope, support)
+        if not pinned:
+            for i in range(m):
+                centres[i] = np.rint(t[i])
+        _cluster_pulses(first, size, t, centres, bandwidth, g, slope, support)
         for j in range(size):
             residual[j] = rir[first + j]
             for i in range(m):
@@ -190,10 +188,49 @@ def _fit_cluster(rir, t, a, bandwidth):
         for i in range(m):
             a[i] += step[i]
             t[i] += min(max(step[m + i], -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES)
-    share = np.zeros(m)
-    for i in range(m):
-        for j in range(size):
+            if pinned:
+                t[i] = min(max(t[i], centres[i] - 0.5), centres[i] + 0.5)
+    share, energy = np.zeros(m), 0.0
+    for j in range(size):
+        energy += residual[j] * residual[j]
+        for i in range(m):
             share[i] += support[i, j] * residual[j] * residual[j]
+    return energy, share
+
+
+@njit(cache=True)
+def _fit_cluster(rir, t, a, bandwidth):
+    """Joint fit of a cluster of pulses whose supports overlap, from their separate fits
+    (t, a; updated in place). A truncated pulse leaves the sample just outside its support at
+    zero, so a pulse near a half-integer may belong to either support, and the fit has local
+    minima: the cluster is fitted with each support following its delay, and with the supports
+    the separate fits chose held; from the better, each pulse that ends near a half-integer is
+    tried on its other support. The least residual wins. Returns each pulse's share of it."""
+    m = t.size
+    start_t, start_a = t.copy(), a.copy()
+    centres = np.empty(m)
+    for i in range(m):
+        centres[i] = np.rint(t[i])
+    first = int(np.min(centres)) - HALF_WIDTH - 1  # a sample to spare each side: a support may move out
+    size = int(np.max(centres)) + HALF_WIDTH + 1 - first + 1
+    held_t, held_a, held_centres = start_t.copy(), start_a.copy(), centres.copy()
+    held_energy, held_share = _joint_fit(rir, held_t, held_a, held_centres, bandwidth, first, size, True)
+    energy, share = _joint_fit(rir, t, a, centres, bandwidth, first, size, False)
+    if held_energy < energy:
+        energy, share, centres = held_energy, held_share, held_centres
+        t[:], a[:] = held_t, held_a
+    for i in range(m):
+        if abs(t[i] - centres[i]) <= AMBIGUOUS_FRACTION:
+            continue
+        other = centres.copy()
+        other[i] = centres[i] + (1.0 if t[i] > centres[i] else -1.0)
+        trial_t, trial_a = t.copy(), a.copy()
+        trial_t[i] = min(max(start_t[i], other[i] - 0.5), other[i] + 0.5)
+        trial_a[i] = start_a[i]
+        trial_energy, trial_share = _joint_fit(rir, trial_t, trial_a, other, bandwidth, first, size, True)
+        if trial_energy < energy:
+            energy, share, centres = trial_energy, trial_share, other
+            t[:], a[:] = trial_t, trial_a
     return share
 
 

@@ -57,19 +57,29 @@ def test_every_first_order_wall_in_range_is_observed_exactly(seed):
     assert_first_order_walls_observed_exactly(seed)
 
 
-#: Cases that sweeps of 2000 random seeds found (7 failures, 0.35 %), kept as known defects:
-#: each must still fail, so a fix shows up here. Six are echoes blended with an arrival about
-#: 2 to 4 samples away that the pulse fit cannot separate; all six are flagged (confidence 0.3, which
-#: the backend does not use).
-BLENDED = "an echo blended with an unresolved arrival 2 to 4 samples away: the normal {} deg off (flagged blended)"
+#: Known defects, from sweeps of random seeds: each must still fail, so a fix shows up here.
+#: Sweeps of 2000 seeds found 7 failures (session 2; 5 since fixed, see below) and, with other
+#: seeds, 13 at the start of session 3 and 6 after its joint-fit fix (0.3 %; all 6 among the
+#: 13). What is left: echoes blended with an arrival about 2 samples away that no fit resolves
+#: (normals 0.06 to 0.22 deg off, all flagged blended: confidence 0.3, which the backend does
+#: not use); walls missed where another arrival lies 2.04 to 2.14 samples away in some
+#: channel (the property asks for more than 2); one wall missed with no arrival near (not
+#: understood); and two second-order arrivals closer than a sample, which no pulse fit can
+#: split, whose pieces happen to form a confident group (the backend's three-sighting
+#: confirmation keeps such one-off walls out of the map).
+BLENDED = "an echo blended with an arrival about 2 samples away: the normal {} deg off (flagged blended)"
+MISSED = "a wall missed: another arrival {} samples away in {}"
 KNOWN_FAILURES = {
     1231359922: BLENDED.format(0.074),
     3550526692: BLENDED.format(0.055),
-    3633070342: BLENDED.format(0.077),
-    3724989711: BLENDED.format(0.085),
-    3966145724: BLENDED.format(0.075),
-    3298319671: BLENDED.format(0.29),
-    3629566569: "peaks of different image sources grouped: a confident wall 3.4 m from any image source",
+    1909437064: BLENDED.format(0.077),
+    1005295502: BLENDED.format(0.089),
+    2624405252: MISSED.format(2.14, "three channels") + "; another echo blended, 0.22 deg off",
+    1247011455: MISSED.format(2.05, "one channel"),
+    392302268: MISSED.format(2.04, "one channel"),
+    2458412219: MISSED.format(2.14, "one channel") + "; a second wall missed with no arrival within 60 samples",
+    3629566569: "two second-order arrivals 0.9 samples apart fitted as three pulses, which group into "
+    "a confident wall 3.4 m from any image source",
 }
 
 
@@ -84,6 +94,16 @@ def test_known_failures_still_fail(seed):
 def test_former_failures_pass(seed):
     """A joint fit of two pulses 2 samples apart that ends with one of them negative: the
     negative one is dropped and the fit redone, which finds both (these seeds failed so)."""
+    assert_first_order_walls_observed_exactly(seed)
+
+
+@pytest.mark.parametrize("seed", [3633070342, 3724989711, 3966145724, 3298319671, 1790786748])
+def test_a_joint_fit_tries_both_supports_of_a_pulse_near_a_half_sample(seed):
+    """Overlapping pulses fitted jointly, one ending near a half-integer: its support (the 5
+    samples round its rounded delay) may be the neighbouring one. With the supports following
+    the delays only, four seeds bent an echo (normals 0.08 to 0.29 deg off); with them held
+    where the separate fits put them only, the fifth lost a wall. The joint fit now tries
+    both, and the other support of a pulse near a half-integer, and keeps the least residual."""
     assert_first_order_walls_observed_exactly(seed)
 
 
