@@ -58,15 +58,14 @@ def test_every_first_order_wall_in_range_is_observed_exactly(seed):
 
 
 #: Known defects, from sweeps of random seeds: each must still fail, so a fix shows up here.
-#: Sweeps of 2000 seeds found 7 failures (session 2; 5 since fixed, see below) and, with other
+#: Sweeps of 2000 seeds found 7 failures (session 2; 4 since fixed, see below) and, with other
 #: seeds, 13 at the start of session 3 and 6 after its joint-fit fix (0.3 %; all 6 among the
 #: 13). What is left: echoes blended with an arrival about 2 samples away that no fit resolves
 #: (normals 0.06 to 0.22 deg off, all flagged blended: confidence 0.3, which the backend does
 #: not use); walls missed where another arrival lies 2.04 to 2.14 samples away in some
-#: channel (the property asks for more than 2); one wall missed with no arrival near (not
-#: understood); and two second-order arrivals closer than a sample, which no pulse fit can
-#: split, whose pieces happen to form a confident group (the backend's three-sighting
-#: confirmation keeps such one-off walls out of the map).
+#: channel (the property asks for more than 2); and two second-order arrivals closer than a
+#: sample, which no pulse fit can split, whose pieces happen to form a confident group (the
+#: backend's three-sighting confirmation keeps such one-off walls out of the map).
 BLENDED = "an echo blended with an arrival about 2 samples away: the normal {} deg off (flagged blended)"
 MISSED = "a wall missed: another arrival {} samples away in {}"
 KNOWN_FAILURES = {
@@ -77,7 +76,7 @@ KNOWN_FAILURES = {
     2624405252: MISSED.format(2.14, "three channels") + "; another echo blended, 0.22 deg off",
     1247011455: MISSED.format(2.05, "one channel"),
     392302268: MISSED.format(2.04, "one channel"),
-    2458412219: MISSED.format(2.14, "one channel") + "; a second wall missed with no arrival within 60 samples",
+    2458412219: MISSED.format(2.14, "one channel"),
     3629566569: "two second-order arrivals 0.9 samples apart fitted as three pulses, which group into "
     "a confident wall 3.4 m from any image source",
 }
