@@ -24,4 +24,8 @@ fi
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[test]"
+# numba compiles the frontend's and backends' kernels on first use and caches them beside the
+# code; a short exploration does that once here, so the first real run starts at full speed
+echo "install.sh: compiling the numba kernels once (about half a minute)"
+.venv/bin/python -c "from evaluation.explore import Scenario, run_exploration; run_exploration(Scenario(steps=30))"
 echo "install.sh: acoustic-slam is installed in .venv"
