@@ -54,8 +54,11 @@ def plane_covariance(
     (The plane factor's error, measured.errorVector(predicted), counts the normal with the
     other sign, which reverses the normal-offset cross terms; carried that way instead, the
     noisy thesis-room maps came out worse - 0.0112 / 0.0103 / 0.0100 m against 0.0081 /
-    0.0091 / 0.0051 m for seeds 1 to 3 - for a reason not yet found, so this stays as
-    measured best; see tests/slam/test_geometry.py.)"""
+    0.0091 / 0.0051 m for seeds 1 to 3 - though with synthetic Gaussian wall points of known,
+    correlated covariance fed straight to the backend the factor's own convention was the
+    better one (ATE 0.013 against 0.016 m over six runs). So the real echoes' errors are not
+    yet described by their covariances in some way that this sign happens to suit; it stays
+    as measured best until that is found. See tests/slam/test_geometry.py.)"""
     w = np.asarray(wall_point, dtype=np.float64)
     points = w.reshape(-1, 3)
     distance = np.linalg.norm(points, axis=1)
