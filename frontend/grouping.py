@@ -161,7 +161,10 @@ def group_consistent(
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
     passed = np.flatnonzero(located.chi2 <= chi2_gate)
-    passed = passed[np.argsort(located.chi2[passed])]
+    # groups that read every peak as one echo first, best residual first: a weak stray peak in
+    # one channel with the other three read as merged echoes fits the ranges about as well by
+    # chance (one degree of freedom), and would take those peaks from the true group
+    passed = passed[np.lexsort((located.chi2[passed], np.any(merged[passed], axis=1)))]
     candidates = zip(passed.tolist(), index[passed].tolist(), echoes[passed].astype(int).tolist())
     uses: list[dict[int, int]] = [{} for _ in range(n_channels)]  # peak -> groups holding it
     uses_merged: list[dict[int, bool]] = [{} for _ in range(n_channels)]

@@ -7,7 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from frontend import observe_walls
+from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
+from frontend.grouping import group_consistent
 from frontend.observe import DEFAULT_MAX_PATH_M
 from frontend.peaks import RELATIVE_FLOOR
 from frontend.mls import deconvolve
@@ -248,6 +250,21 @@ def test_noisy_channels_may_differ_more_in_amplitude():
         near = {w for w, angle, offset in (match(o, normals, offsets) for o in observations) if angle < 1.0 and abs(offset) < 0.01}
         seen += {0, 2} <= near  # x = 0 behind, y = 0 to the right
     assert seen >= 9
+
+
+def test_a_weak_stray_peak_does_not_take_a_true_groups_peaks_as_merged():
+    """Peaks from a noisy drive (20 dB, seed 1, step 282, the wall 1.5 m away): near the echo
+    the map predicted, channel 1 also shows a stray peak 2.2 samples later and 5 times weaker.
+    Read with the other three channels as three merged echoes each, it fitted the ranges as
+    well as the true group, and, first by residual, took those peaks: a confident wall 7.5
+    degrees off. Groups that read every peak as one echo are now tried first."""
+    delays = [np.array([382.299, 384.5]), np.array([382.606]), np.array([391.5]), np.array([372.314])]
+    amplitudes = [np.array([0.08062, 0.01508]), np.array([0.05918]), np.array([0.06996]), np.array([0.07166])]
+    sigmas = [np.array([0.0697, 0.1952]), np.array([0.0659]), np.array([0.0588]), np.array([0.0732])]
+    noise = [np.array([0.007, 0.00368]), np.array([0.00486]), np.array([0.00512]), np.array([0.00654])]
+    groups = group_consistent(delays, amplitudes, sigmas, DEFAULT_ARRAY.microphones, FS / C, amplitude_sigmas=noise)
+    assert len(groups) == 1
+    np.testing.assert_allclose(groups.delays_samples[0], [382.299, 382.606, 391.5, 372.314])
 
 
 def test_three_echoes_in_one_peak_are_all_resolved():
