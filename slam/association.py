@@ -282,6 +282,10 @@ class Tentative:
     world_plane: gtsam.OrientedPlane3
     sightings: list[Sighting] = field(default_factory=list)
     last_step: int = 0
+    coefficients: NDArray[np.float64] = field(init=False)  # the plane as a row (nx, ny, nz, d)
+
+    def __post_init__(self) -> None:
+        self.coefficients = self.world_plane.planeCoefficients()
 
 
 def distinct_poses(sightings: list[Sighting], poses: dict[int, gtsam.Pose3]) -> int:

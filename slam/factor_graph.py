@@ -41,6 +41,7 @@ PRIOR_SIGMAS = np.full(6, 1e-6)
 LANDMARK_PRIOR_SIGMAS = np.array([1.0, 1.0, 10.0])
 #: Least uncertainty of one observation (two normal coordinates in rad, d in m).
 COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
+FLOOR_COVARIANCE = np.diag(COVARIANCE_FLOOR**2)
 PLANE_REFRESH_STEPS = 10
 WORLD = W(0)
 DEFAULT_LAG_STEPS = 200
@@ -147,7 +148,7 @@ class FactorGraphBackend:
             key = nearest[i - first]
             if key is not None:
                 self._add_sighting(graph, sighting, key)
-            elif self._join_tentative(sighting, wall_points[i], covariances[i], pose, graph, values):
+            elif self._join_tentative(sighting, wall_points[i], covariances[i], pose, rotation, graph, values):
                 nearest = nearest[: i - first + 1]  # the rest again, against the new map
 
     def _sightings_of(self, observations, wall_points, covariances, rotation, translation) -> list[Sighting]:
@@ -160,12 +161,12 @@ class FactorGraphBackend:
         virtual = np.array([o.virtual_source for o in observations])
         # the image source is twice as far out as the wall point, and as uncertain twice over;
         # in the world it also moves with the pose's uncertainty, the heading's times its range
-        pose_spread = np.linalg.norm(virtual, axis=1) * spread[2] + np.hypot(spread[3], spread[4])
+        pose_spread = np.sqrt(np.sum(virtual * virtual, axis=1)) * spread[2] + np.hypot(spread[3], spread[4])
         tolerance = np.maximum(EXPLAINED_M, 6.0 * np.sqrt(np.trace(covariances, axis1=1, axis2=2)) + 3.0 * pose_spread)
-        distance = np.linalg.norm(wall_points, axis=1)
+        distance = np.sqrt(np.sum(wall_points * wall_points, axis=1))
         normals = [gtsam.Unit3(n) for n in -wall_points / distance[:, None]]  # as plane_from_wall_point
         bases = np.array([n.basis() for n in normals])
-        plane_covariances = plane_covariance(wall_points, covariances, bases) + np.diag(COVARIANCE_FLOOR**2)
+        plane_covariances = plane_covariance(wall_points, covariances, bases) + FLOOR_COVARIANCE
         world_virtual = virtual @ rotation.T + translation
         source = rotation @ self._source + translation
         return [
@@ -173,16 +174,16 @@ class FactorGraphBackend:
             for n, d, c, v, t in zip(normals, distance, plane_covariances, world_virtual, tolerance)
         ]
 
-    def _join_tentative(self, sighting: Sighting, wall_point, covariance, pose: gtsam.Pose3, graph, values) -> bool:
+    def _join_tentative(self, sighting: Sighting, wall_point, covariance, pose: gtsam.Pose3, rotation, graph, values) -> bool:
         """File an echo no confirmed plane takes: nothing if known planes explain it, else with
         the nearest tentative plane inside the gate, or as a new one. True if that confirmed
         a plane (the map changed)."""
         world_plane = sighting.plane.transform(pose.inverse())
         if self._explained(sighting, world_plane):
             return False
-        tentative_planes = np.array([t.world_plane.planeCoefficients() for t in self._tentative]).reshape(-1, 4)
+        tentative_planes = np.array([t.coefficients for t in self._tentative]).reshape(-1, 4)
         distances = gate_distances(
-            tentative_planes, pose.rotation().matrix(), pose.translation(), self._pose_covariance,
+            tentative_planes, rotation, pose.translation(), self._pose_covariance,
             wall_point, covariance, (COVARIANCE_FLOOR[0], COVARIANCE_FLOOR[2]),
         )[0]
         if not (distances.size and distances.min() < GATE_CHI2):
@@ -204,7 +205,7 @@ class FactorGraphBackend:
     def _explained(self, sighting: Sighting, plane: gtsam.OrientedPlane3, exclude: Tentative | None = None) -> bool:
         """Whether known planes explain the echo, seen as `plane`, as a higher-order image:
         second order with the tentative planes too, third order with the confirmed ones."""
-        tentative = [t.world_plane.planeCoefficients() for t in self._tentative if t is not exclude]
+        tentative = [t.coefficients for t in self._tentative if t is not exclude]
         return explained_by_map(
             sighting.virtual_source, sighting.source, sighting.tolerance_m, self._confirmed_rows(),
             np.array(tentative).reshape(-1, 4), self._poses[self._step].translation(), plane.planeCoefficients(),

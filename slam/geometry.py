@@ -61,7 +61,7 @@ def plane_covariance(
     as measured best until that is found. See tests/slam/test_geometry.py.)"""
     w = np.asarray(wall_point, dtype=np.float64)
     points = w.reshape(-1, 3)
-    distance = np.linalg.norm(points, axis=1)
+    distance = np.sqrt(np.sum(points * points, axis=1))
     if bases is None:
         bases = np.array([gtsam.Unit3(-p / r).basis() for p, r in zip(points, distance)])
     bases = np.asarray(bases).reshape(-1, 3, 2)
