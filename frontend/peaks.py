@@ -185,11 +185,23 @@ def _quadratic_delays(rir: NDArray[np.float64], index: NDArray[np.int64], floor:
     return delays
 
 
-def _three_point_delays(rir: NDArray[np.float64], index: NDArray[np.int64]) -> NDArray[np.float64]:
-    alpha, beta, gamma = rir[index - 1], rir[index], rir[index + 1]
+@njit(cache=True)
+def _vertex_offset(alpha: float, beta: float, gamma: float) -> float:
+    """Where the parabola through samples alpha, beta, gamma (at -1, 0, 1) peaks, within half
+    a sample of 0 (0 where they do not curve down)."""
     curvature = alpha - 2.0 * beta + gamma
-    offset = np.where(curvature < 0, 0.5 * (alpha - gamma) / np.where(curvature < 0, curvature, -1.0), 0.0)
-    return index + np.clip(offset, -0.5, 0.5)
+    offset = 0.5 * (alpha - gamma) / curvature if curvature < 0 else 0.0
+    return min(max(offset, -0.5), 0.5)
+
+
+@njit(cache=True)
+def _three_point_delays(rir, index):
+    """The three-point vertex of each local maximum `index` of `rir` (samples)."""
+    delays = np.empty(index.size)
+    for i in range(index.size):
+        k = index[i]
+        delays[i] = k + _vertex_offset(rir[k - 1], rir[k], rir[k + 1])
+    return delays
 
 
 def find_peaks(
@@ -362,8 +374,5 @@ def _hidden_arrivals_kernel(flat, tau, amplitude, bandwidth, levels, offsets, wi
                 near_known = near_known or abs(k - (tau[p] - base)) <= 1.0
             if near_known:
                 continue
-            alpha, gamma = residual[k - 1], residual[k + 1]
-            curvature = alpha - 2.0 * value + gamma
-            offset = 0.5 * (alpha - gamma) / curvature if curvature < 0 else 0.0
-            found.append(base + k + min(max(offset, -0.5), 0.5))
+            found.append(base + k + _vertex_offset(residual[k - 1], value, residual[k + 1]))
     return np.array(found, dtype=np.float64)
