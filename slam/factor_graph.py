@@ -30,7 +30,7 @@ from slam.association import (
     explained_by_map,
     gate_distances,
 )
-from slam.geometry import odometry_sigmas, plane_covariance, planar_pose, relative_motion
+from slam.geometry import odometry_sigmas, planar_pose, plane_covariance, planes_from_wall_points, relative_motion
 from slam.incremental import FixedLagSolver, IncrementalSolver, Isam2Solver
 from slam.plane_factor import anchored_plane_factor, plane_prior
 
@@ -42,6 +42,7 @@ LANDMARK_PRIOR_SIGMAS = np.array([1.0, 1.0, 10.0])
 #: Least uncertainty of one observation (two normal coordinates in rad, d in m).
 COVARIANCE_FLOOR = np.array([2e-4, 2e-4, 2e-4])
 FLOOR_COVARIANCE = np.diag(COVARIANCE_FLOOR**2)
+GATE_FLOOR_SIGMAS = (COVARIANCE_FLOOR[0], COVARIANCE_FLOOR[2])  # the same floor, as the gate takes it
 PLANE_REFRESH_STEPS = 10
 WORLD = W(0)
 DEFAULT_LAG_STEPS = 200
@@ -133,14 +134,13 @@ class FactorGraphBackend:
         rotation, translation = pose.rotation().matrix(), pose.translation()
         wall_points = np.array([o.wall_point for o in observations]).reshape(-1, 3)
         covariances = np.array([o.covariance for o in observations]).reshape(-1, 3, 3)
-        floor = (COVARIANCE_FLOOR[0], COVARIANCE_FLOOR[2])
         nearest: list[int | None] = []  # the confirmed plane each observation joins, from `first` on
         first = 0
         for i, sighting in enumerate(self._sightings_of(observations, wall_points, covariances, rotation, translation)):
             if i - first == len(nearest):  # at the start, and after a plane joined the map
                 keys, first = list(self._planes), i
                 gate = gate_distances(
-                    self._confirmed_rows(), rotation, translation, self._pose_covariance, wall_points[i:], covariances[i:], floor
+                    self._confirmed_rows(), rotation, translation, self._pose_covariance, wall_points[i:], covariances[i:], GATE_FLOOR_SIGMAS
                 )
                 best = np.argmin(gate, axis=1) if gate.shape[1] else np.zeros(gate.shape[0], dtype=np.int64)
                 inside = gate[np.arange(gate.shape[0]), best] < GATE_CHI2 if gate.shape[1] else np.zeros(gate.shape[0], bool)
@@ -163,15 +163,13 @@ class FactorGraphBackend:
         # in the world it also moves with the pose's uncertainty, the heading's times its range
         pose_spread = np.sqrt(np.sum(virtual * virtual, axis=1)) * spread[2] + np.hypot(spread[3], spread[4])
         tolerance = np.maximum(EXPLAINED_M, 6.0 * np.sqrt(np.trace(covariances, axis1=1, axis2=2)) + 3.0 * pose_spread)
-        distance = np.sqrt(np.sum(wall_points * wall_points, axis=1))
-        normals = [gtsam.Unit3(n) for n in -wall_points / distance[:, None]]  # as plane_from_wall_point
-        bases = np.array([n.basis() for n in normals])
+        measured, bases = planes_from_wall_points(wall_points)
         plane_covariances = plane_covariance(wall_points, covariances, bases) + FLOOR_COVARIANCE
         world_virtual = virtual @ rotation.T + translation
         source = rotation @ self._source + translation
         return [
-            Sighting(self._step, gtsam.OrientedPlane3(n, float(d)), c, v, source, float(t))
-            for n, d, c, v, t in zip(normals, distance, plane_covariances, world_virtual, tolerance)
+            Sighting(self._step, plane, c, v, source, float(t))
+            for plane, c, v, t in zip(measured, plane_covariances, world_virtual, tolerance)
         ]
 
     def _join_tentative(self, sighting: Sighting, wall_point, covariance, pose: gtsam.Pose3, rotation, graph, values) -> bool:
@@ -184,7 +182,7 @@ class FactorGraphBackend:
         tentative_planes = np.array([t.coefficients for t in self._tentative]).reshape(-1, 4)
         distances = gate_distances(
             tentative_planes, rotation, pose.translation(), self._pose_covariance,
-            wall_point, covariance, (COVARIANCE_FLOOR[0], COVARIANCE_FLOOR[2]),
+            wall_point, covariance, GATE_FLOOR_SIGMAS,
         )[0]
         if not (distances.size and distances.min() < GATE_CHI2):
             self._tentative.append(Tentative(world_plane, [sighting], self._step))

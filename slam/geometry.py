@@ -36,8 +36,16 @@ def odometry_sigmas(forward_m: float, translation_fraction: float, heading_deg_p
 def plane_from_wall_point(wall_point: NDArray[np.float64]) -> gtsam.OrientedPlane3:
     """The plane whose point nearest the frame's origin is `wall_point` (normal towards the
     origin, so n . p + d = 0 with d = |wall_point|)."""
-    distance = float(np.linalg.norm(wall_point))
-    return gtsam.OrientedPlane3(gtsam.Unit3(-np.asarray(wall_point) / distance), distance)
+    return planes_from_wall_points(np.asarray(wall_point, dtype=np.float64).reshape(1, 3))[0][0]
+
+
+def planes_from_wall_points(wall_points: NDArray[np.float64]) -> tuple[list[gtsam.OrientedPlane3], NDArray[np.float64]]:
+    """`plane_from_wall_point` of each row of `wall_points` (n, 3), and the Unit3 bases of
+    their normals (n, 3, 2), which `plane_covariance` takes."""
+    distance = np.sqrt(np.sum(wall_points * wall_points, axis=1))
+    normals = [gtsam.Unit3(n) for n in -wall_points / distance[:, None]]
+    planes = [gtsam.OrientedPlane3(n, float(d)) for n, d in zip(normals, distance)]
+    return planes, np.array([n.basis() for n in normals]).reshape(-1, 3, 2)
 
 
 def plane_covariance(
