@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from typing import NoReturn
 from collections.abc import Sequence
 from pathlib import Path
@@ -124,8 +126,18 @@ def _table(report: dict) -> str:
     return "\n".join(lines)
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the program is so that its clean-up runs as for Ctrl-C."""
+
+
+def _on_sigterm(number: int, frame: object) -> None:
+    raise _Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         if args.command == "explore":
             return _explore(args)
@@ -134,6 +146,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except AcousticSlamError as exc:
         print(f"acoustic-slam: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("acoustic-slam: interrupted (SIGINT); no partial output was left", file=sys.stderr)
+        return 130
+    except _Terminated:
+        print("acoustic-slam: terminated (SIGTERM); no partial output was left", file=sys.stderr)
+        return 143
 
 
 if __name__ == "__main__":

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -13,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from evaluation.figures import plot_map, plot_map_steps, write_ply
+from evaluation.output import output_directory
 from evaluation.scoring import min_clearance, perimeter_coverage, place_points, score_backend, timing_summary
 from evaluation.simulated_world import SimulatedWorld
 from frontend import mls
@@ -111,29 +110,29 @@ def write_tum(path: Path, poses: np.ndarray) -> None:
 
 
 def explore(scenario: Scenario, out: Path, progress=None) -> dict:
-    """Run and write OUT/report.json and the trajectories; nothing is left half-written."""
-    began = time.perf_counter()
-    report, arrays = run_exploration(scenario, progress)
-    report["wall_time_s"] = time.perf_counter() - began
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".explore-", dir=out.parent))
-    try:
-        (staging / "report.json").write_text(json.dumps(report, indent=2))
-        write_tum(staging / "trajectory_truth.tum", arrays["truth"])
-        for name, (_, poses) in arrays["runs"].items():
-            write_tum(staging / f"trajectory_{name}.tum", poses)
-        primary, (accepted, poses) = next(iter(arrays["runs"].items()))
-        plot_map(staging / "map.png", arrays["dimensions"], arrays["truth"], arrays["runs"])
-        plot_map_steps(staging / "map_steps.png", arrays["dimensions"], accepted, poses, primary)
-        write_ply(staging / "map.ply", place_points(accepted, poses))
-        if out.exists():
-            shutil.rmtree(out)
-        staging.chmod(0o755)
-        staging.rename(out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    """Run the scenario and write its results to `out` (see `evaluation.output`: a new or
+    empty directory, or an earlier output of this program; written whole or not at all).
+    `out` is checked before the run, so a refused directory costs no time."""
+    with output_directory(out, "explore") as staging:
+        began = time.perf_counter()
+        report, arrays = run_exploration(scenario, progress)
+        report["wall_time_s"] = time.perf_counter() - began
+        try:
+            _write_results(staging, report, arrays)
+        except OSError as exc:
+            raise AcousticSlamError(f"cannot write --out {out}: {exc.strerror or exc}") from None
     return report
+
+
+def _write_results(directory: Path, report: dict, arrays: dict) -> None:
+    (directory / "report.json").write_text(json.dumps(report, indent=2))
+    write_tum(directory / "trajectory_truth.tum", arrays["truth"])
+    for name, (_, poses) in arrays["runs"].items():
+        write_tum(directory / f"trajectory_{name}.tum", poses)
+    primary, (accepted, poses) = next(iter(arrays["runs"].items()))
+    plot_map(directory / "map.png", arrays["dimensions"], arrays["truth"], arrays["runs"])
+    plot_map_steps(directory / "map_steps.png", arrays["dimensions"], accepted, poses, primary)
+    write_ply(directory / "map.ply", place_points(accepted, poses))
 
 
 def default_out_dir() -> Path:

@@ -68,9 +68,15 @@ def plot_map_steps(path: Path, dimensions, accepted: list, poses: NDArray[np.flo
 
 
 def write_ply(path: Path, points: NDArray[np.float64]) -> None:
-    """The map points as a PLY point cloud (open3d)."""
+    """The map points as an ASCII PLY point cloud (open3d). open3d refuses to write a cloud
+    without points, so an empty map is written as the valid PLY of no vertices it would be."""
     import open3d
 
-    cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64).reshape(-1, 3)))
+    xyz = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if xyz.shape[0] == 0:
+        Path(path).write_text("ply\nformat ascii 1.0\ncomment acoustic-slam: nothing mapped\n"
+                              "element vertex 0\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
+        return
+    cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(xyz))
     if not open3d.io.write_point_cloud(Path(path), cloud, write_ascii=True):
-        raise OSError(f"could not write {path}")
+        raise OSError(f"open3d could not write {path}")

@@ -99,7 +99,7 @@ def test_bad_input_is_one_line_and_exit_status_2(tmp_path, arguments, message):
     lines = [line for line in result.stderr.splitlines() if line.strip() and "exploring" not in line]
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
     assert not out.exists()
-    assert not list(tmp_path.glob(".explore-*"))
+    assert not list(tmp_path.glob(".acoustic-slam-*"))
 
 
 def test_unbuilt_commands_say_so(capsys):
