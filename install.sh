@@ -27,5 +27,7 @@ fi
 # numba compiles the frontend's and backends' kernels on first use and caches them beside the
 # code; a short exploration does that once here, so the first real run starts at full speed
 echo "install.sh: compiling the numba kernels once (about half a minute)"
-.venv/bin/python -c "from evaluation.explore import Scenario, run_exploration; run_exploration(Scenario(steps=30))"
+warm=$(mktemp -d)
+.venv/bin/acoustic-slam explore --steps 30 --out "$warm/run" >/dev/null
+rm -rf "$warm"
 echo "install.sh: acoustic-slam is installed in .venv"

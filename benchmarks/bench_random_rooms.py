@@ -14,7 +14,8 @@ import sys
 
 import numpy as np
 
-from evaluation.explore import Scenario, run_exploration
+from evaluation.explore import run_exploration
+from evaluation.settings import Scenario, Settings
 
 STEPS = 300
 ODOMETRY = ((0.0, 0.0), (0.02, 2.0))
@@ -38,7 +39,7 @@ def main(rooms: int, seed: int) -> None:
     rows = []
     for index in range(rooms):
         scenario = random_scenario(rng, index)
-        report, _ = run_exploration(scenario)
+        report = run_exploration(Settings(scenario)).report()
         graph, ekf, planner = report["backends"]["factor_graph"], report["backends"]["ekf"], report["planner"]
         rows.append((graph, ekf, planner))
         print(f"{index:3d} room {scenario.room} start {scenario.start} heading {scenario.heading_deg:6.1f} "

@@ -1,24 +1,33 @@
-"""The `acoustic-slam` command line: parses, calls one library function, prints."""
+"""The `acoustic-slam` command line: parses, calls one library function, prints.
+
+The scenario flags are shortcuts into the settings tree (`evaluation.settings`): each is
+declared on its field there (`flag=`), and its default and help are the field's.
+"""
 
 from __future__ import annotations
 
 import argparse
+import enum
 import signal
 import sys
 import threading
-from typing import NoReturn
+import typing
 from collections.abc import Sequence
+from dataclasses import fields
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any, NoReturn
 
 from frontend.errors import AcousticSlamError
 
-DEFAULT_START = (1.5, 1.5, 5.0)
 NOT_BUILT = {
     "record": "dataset recording (SOFA)",
     "evaluate": "offline evaluation of a recorded dataset",
     "reproduce": "the thesis tables side by side",
     "sweep": "Dask sweeps",
 }
+#: Exit status of a sub-command that is not built yet.
+NOT_BUILT_STATUS = 3
 
 
 class _Parser(argparse.ArgumentParser):
@@ -27,10 +36,10 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _floats(count: int):
-    def parse(text: str) -> tuple[float, ...]:
+def _numbers(count: int, kind: type) -> Any:
+    def parse(text: str) -> tuple[Any, ...]:
         try:
-            values = tuple(float(v) for v in text.split(","))
+            values = tuple(kind(v) for v in text.split(","))
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {count} comma-separated numbers, got {text!r}") from None
         if len(values) != count:
@@ -40,87 +49,117 @@ def _floats(count: int):
     return parse
 
 
-class _Help(argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults shown in --help, except where there is none."""
+def _shown(value: Any) -> str:
+    if isinstance(value, enum.Enum):
+        return str(value.value)
+    if isinstance(value, tuple):
+        return ",".join(f"{v:g}" for v in value)
+    return "unset" if value is None else str(value)
 
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        return action.help if action.default is None else super()._get_help_string(action)
+
+def _add_setting_flags(parser: argparse.ArgumentParser) -> None:
+    """A flag for every settings field that declares one; its value lands in `dest` = the
+    dotted key, and stays None unless given (the tree keeps the one copy of the defaults)."""
+    from evaluation.settings import Settings
+
+    tree = Settings()
+    for section in fields(tree):
+        values = getattr(tree, section.name)
+        hints = typing.get_type_hints(type(values))
+        for f in fields(values):
+            flag = f.metadata.get("flag")
+            if not flag:
+                continue
+            kind = hints[f.name]
+            arguments = [a for a in typing.get_args(kind) if a is not type(None)]
+            kind = arguments[0] if typing.get_origin(kind) is not tuple and arguments else kind
+            options: dict[str, Any] = {"dest": f"{section.name}.{f.name}", "default": None,
+                                       "help": f"{f.metadata['doc']} (default: {_shown(getattr(values, f.name))})"}
+            if typing.get_origin(kind) is tuple:
+                element = typing.get_args(kind)[0]
+                options.update(type=_numbers(len(typing.get_args(kind)), element), metavar=_metavar(f.name, kind))
+            elif isinstance(kind, type) and issubclass(kind, enum.Enum):
+                options.update(choices=[m.value for m in kind])
+            else:
+                options.update(type=kind, metavar=_metavar(f.name, kind))
+            parser.add_argument(flag, **options)
+
+
+def _metavar(name: str, kind: Any) -> str:
+    return {"room": "L,W,H", "start": "X,Y,Z", "odometry_noise": "T,R", "heading_deg": "DEG", "snr_db": "DB"}.get(
+        name, "N" if kind is int else "X"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="acoustic-slam", description="A robot that maps a room by listening to its own echoes.")
+    parser.add_argument("--version", action="version", version=f"acoustic-slam {_version()}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
-    explore = commands.add_parser(
-        "explore", help="online simulated exploration (no flags: the thesis scenario)",
-        formatter_class=_Help,
-    )
-    explore.add_argument("--room", type=_floats(3), default=(10.0, 10.0, 10.0), metavar="L,W,H", help="shoebox room size (m)")
-    explore.add_argument("--start", type=_floats(3), default=DEFAULT_START, metavar="X,Y,Z",
-                         help="start of the array's base centre (m, from a room corner)")
-    explore.add_argument("--heading", type=float, default=0.0, metavar="DEG", help="start heading from +x (degrees)")
-    explore.add_argument("--steps", type=int, default=1000, help="measure-and-move steps")
-    explore.add_argument("--excitation", choices=("mls", "ideal"), default="mls",
-                         help="played signal: a maximum length sequence, or the ideal impulse (true RIRs)")
-    explore.add_argument("--mls-order", type=int, default=15, help="MLS order m: 2^m - 1 samples a period")
-    explore.add_argument("--snr-db", type=float, default=None, help="recording SNR (dB) (default: noiseless)")
-    explore.add_argument("--odometry-noise", type=_floats(2), default=(0.0, 0.0), metavar="T,R",
-                         help="odometry error per metre driven: T translation std (fraction), R heading std (degrees)")
-    explore.add_argument("--frontend", choices=("thesis", "default"), default="default",
-                         help="the thesis's echo processing, or this project's")
-    explore.add_argument("--backend", choices=("factor-graph", "ekf", "dead-reckoning", "all"), default="all",
-                         help="which backends run (the first steers the planner)")
-    explore.add_argument("--seed", type=int, default=0, help="random seed: a run is reproducible bit for bit")
+    explore = commands.add_parser("explore", help="online simulated exploration (no flags: the thesis scenario)")
+    _add_setting_flags(explore)
+    explore.add_argument("--config", type=Path, default=None, metavar="FILE",
+                         help="settings file: a partial TOML tree (see 'acoustic-slam config') or an earlier report.json")
     explore.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<timestamp>)")
+    commands.add_parser("config", help="print every setting's default as commented TOML")
     for name, what in NOT_BUILT.items():
         commands.add_parser(name, help=f"{what} [not built yet]")
     return parser
 
 
+def _version() -> str:
+    try:
+        return version("acoustic-slam")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def resolve_settings(args: argparse.Namespace) -> Any:
+    """The settings tree of a command: the defaults, then --config, then the flags."""
+    from evaluation.settings import Settings, apply_overrides, load_settings
+
+    settings = load_settings(args.config) if args.config is not None else Settings()
+    given = {key: value for key, value in vars(args).items() if "." in key and value is not None}
+    return apply_overrides(settings, given)
+
+
 def _explore(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from evaluation.explore import Scenario, default_out_dir, explore
+    from evaluation.explore import default_out_dir, explore
 
-    scenario = Scenario(
-        room=args.room, start=args.start, heading_deg=args.heading, steps=args.steps, excitation=args.excitation,
-        mls_order=args.mls_order, snr_db=args.snr_db, odometry_noise=args.odometry_noise, frontend=args.frontend,
-        backend=args.backend, seed=args.seed,
-    )
+    settings = resolve_settings(args)
     out = args.out or default_out_dir()
     bars: list[tqdm] = []  # the bar appears with the first step done, so bad input shows no bar
 
     def progress(step: int) -> None:
         if not bars:
-            bars.append(tqdm(total=scenario.steps, desc="exploring", unit="step", file=sys.stderr))
+            bars.append(tqdm(total=settings.scenario.steps, desc="exploring", unit="step", file=sys.stderr))
         bars[0].update(1)
 
     try:
-        report = explore(scenario, out, progress=progress)
-    except AcousticSlamError as exc:
-        if "outside the room" in str(exc) and args.start == DEFAULT_START:
-            default = ",".join(f"{v:g}" for v in DEFAULT_START)
-            raise AcousticSlamError(f"{exc}; --start defaults to {default}: give one inside the room") from None
-        raise
+        result = explore(settings, out, progress=progress)
     finally:
         for bar in bars:
             bar.close()
-    print(_table(report))
+    print(_table(result.report()))
     print(f"wrote {out / 'report.json'}")
     return 0
+
+
+def _fmt(value: float | None, digits: int = 4) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
 
 
 def _table(report: dict) -> str:
     rows = [("backend", "map RMS m", "ATE m", "wall offset m", "wall angle deg", "walls found", "false walls")]
     for name, scores in report["backends"].items():
-        def fmt(value, digits=4):
-            return "-" if value is None else f"{value:.{digits}f}"
-        rows.append((name, fmt(scores["map_rms_m"]), fmt(scores["ate_rmse_m"]), fmt(scores["wall_offset_rmse_m"]),
-                     fmt(scores["wall_angle_rmse_deg"], 3), str(scores["walls_found"]), str(scores["false_walls"])))
+        rows.append((name, _fmt(scores["map_rms_m"]), _fmt(scores["ate_rmse_m"]), _fmt(scores["wall_offset_rmse_m"]),
+                     _fmt(scores["wall_angle_rmse_deg"], 3), str(scores["walls_found"]), str(scores["false_walls"])))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)) for row in rows]
     planner = report["planner"]
-    lines.append(f"planner: collisions {planner['collisions']}, min clearance {planner['min_clearance_m']:.2f} m, "
-                 f"perimeter coverage {planner['perimeter_coverage']:.2f}")
+    lines.append(f"planner: collisions {planner['collisions']}, min clearance {_fmt(planner['min_clearance_m'], 2)} m, "
+                 f"perimeter coverage {_fmt(planner['perimeter_coverage'], 2)}")
     stages = ", ".join(f"{stage} {report['timing_ms'][stage]['median']:.1f}" for stage in ("simulate", "frontend", "backend", "planner"))
     lines.append(f"time: {report['wall_time_s']:.1f} s; per step, median ms: {stages}")
     return "\n".join(lines)
@@ -141,8 +180,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "explore":
             return _explore(args)
-        print(f"acoustic-slam {args.command}: {NOT_BUILT[args.command]} is not built yet; README.md says what exists.")
-        return 0
+        if args.command == "config":
+            from evaluation.settings import to_toml
+
+            print(to_toml(), end="")
+            return 0
+        print(f"acoustic-slam: {args.command}: {NOT_BUILT[args.command]} is not built yet; README.md says what exists",
+              file=sys.stderr)
+        return NOT_BUILT_STATUS
     except AcousticSlamError as exc:
         print(f"acoustic-slam: error: {exc}", file=sys.stderr)
         return 2

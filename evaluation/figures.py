@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -12,6 +14,9 @@ import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 from evaluation.scoring import place_points  # noqa: E402
+
+if TYPE_CHECKING:
+    from evaluation.result import BackendRun
 
 COLOURS = {"factor_graph": "tab:blue", "ekf": "tab:green", "dead_reckoning": "tab:red"}
 #: The thesis's Figures 4.2-4.8 show the map after these many steps.
@@ -34,32 +39,34 @@ def _seen_from_above(points: NDArray[np.float64], height: float) -> NDArray[np.f
     return points[np.abs(points[:, 2] - height) < 1.0] if points.size else points.reshape(-1, 3)
 
 
-def plot_map(path: Path, dimensions, truth, runs: dict[str, tuple[list, NDArray[np.float64]]]) -> None:
+def plot_map(path: Path, dimensions: NDArray[np.float64], truth: NDArray[np.float64], runs: Sequence[BackendRun]) -> None:
     """Map points and trajectories of every backend over the true room, from above."""
     figure, axes = plt.subplots(figsize=(6, 6))
     _room(axes, dimensions)
     axes.plot(truth[:, 0], truth[:, 1], color="black", linestyle="--", linewidth=0.8, label="true path")
     # the first run (the one that steered) is drawn last, on top of the others
-    for layer, (name, (accepted, poses)) in enumerate(reversed(list(runs.items()))):
-        points = _seen_from_above(place_points(accepted, poses), truth[0, 2])
-        colour = COLOURS.get(name, "tab:gray")
-        axes.scatter(points[:, 0], points[:, 1], s=3, color=colour, zorder=2 + layer, label=f"{name} map")
-        axes.plot(poses[:, 0], poses[:, 1], color=colour, linewidth=0.8, alpha=0.7, zorder=2 + layer, label=f"{name} path")
+    for layer, run in enumerate(reversed(list(runs))):
+        points = _seen_from_above(place_points(run.pose_index, run.wall_points, run.poses), truth[0, 2])
+        colour = COLOURS.get(run.name, "tab:gray")
+        axes.scatter(points[:, 0], points[:, 1], s=3, color=colour, zorder=2 + layer, label=f"{run.name} map")
+        axes.plot(run.poses[:, 0], run.poses[:, 1], color=colour, linewidth=0.8, alpha=0.7, zorder=2 + layer, label=f"{run.name} path")
     axes.legend(loc="center", fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=150)
     plt.close(figure)
 
 
-def plot_map_steps(path: Path, dimensions, accepted: list, poses: NDArray[np.float64], name: str) -> None:
+def plot_map_steps(path: Path, dimensions: NDArray[np.float64], run: BackendRun) -> None:
     """The map after 1, 10, 50, 150, 300, 500 and 1000 steps (thesis Figures 4.2-4.8)."""
+    poses = run.poses
     steps = [s for s in THESIS_STEPS if s <= poses.shape[0] - 1] or [poses.shape[0] - 1]
     figure, grid = plt.subplots(1, len(steps), figsize=(3 * len(steps), 3.2))
     for axes, step in zip(np.atleast_1d(grid), steps):
         _room(axes, dimensions)
-        points = _seen_from_above(place_points([a for a in accepted if a[0] < step], poses), poses[0, 2])
+        seen = run.pose_index < step
+        points = _seen_from_above(place_points(run.pose_index[seen], run.wall_points[seen], poses), poses[0, 2])
         if points.size:
-            axes.scatter(points[:, 0], points[:, 1], s=2, color=COLOURS.get(name, "tab:gray"))
+            axes.scatter(points[:, 0], points[:, 1], s=2, color=COLOURS.get(run.name, "tab:gray"))
         axes.plot(poses[:step, 0], poses[:step, 1], color="black", linewidth=0.6)
         axes.set_title(f"{step} step{'s' if step > 1 else ''}")
     figure.tight_layout()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -12,12 +14,13 @@ COVERAGE_RADIUS_M = 2.5
 MIN_POINTS_FOR_PLANE = 10
 
 
-def place_points(accepted: list[tuple[int, NDArray[np.float64]]], poses: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Wall points (robot frame) placed in the world with the poses (x, y, z, heading)."""
-    if not accepted:
+def place_points(pose_index: NDArray[np.int64], wall_points: NDArray[np.float64], poses: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Wall points (robot frame, (P, 3)) seen at poses `pose_index` (P,), placed in the world
+    with the poses (K, 4: x, y, z, heading)."""
+    index = np.asarray(pose_index, dtype=np.int64)
+    if index.size == 0:
         return np.zeros((0, 3))
-    index = np.array([k for k, _ in accepted])
-    local = np.array([p for _, p in accepted])
+    local = np.asarray(wall_points, dtype=np.float64).reshape(-1, 3)
     heading = poses[index, 3]
     c, s = np.cos(heading), np.sin(heading)
     world = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], axis=1)
@@ -28,7 +31,18 @@ def distance_to_nearest_plane(points: NDArray[np.float64], planes: NDArray[np.fl
     return np.min(np.abs(points @ planes[:, :3].T + planes[:, 3]), axis=1)
 
 
-def match_planes(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> list[dict]:
+@dataclass(frozen=True)
+class WallScore:
+    """One estimated plane against the true plane nearest in angle."""
+
+    normal: list[float]
+    offset_m: float
+    offset_error_m: float
+    angle_error_deg: float
+    true_index: int | None  # None: it matches no true plane within 5 degrees and 0.1 m
+
+
+def match_planes(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> list[WallScore]:
     """Each estimated plane against the true ones: the nearest in angle, with its errors."""
     rows = []
     for plane in estimated:
@@ -37,13 +51,8 @@ def match_planes(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> l
         index = int(np.argmin(angles))
         offset_error = float(plane[3] / np.linalg.norm(plane[:3]) - true[index, 3])
         matched = angles[index] <= WALL_MATCH_DEG and abs(offset_error) <= WALL_MATCH_M
-        rows.append({
-            "normal": normal.tolist(),
-            "offset_m": float(plane[3] / np.linalg.norm(plane[:3])),
-            "offset_error_m": offset_error,
-            "angle_error_deg": float(angles[index]),
-            "true_index": index if matched else None,
-        })
+        rows.append(WallScore(normal.tolist(), float(plane[3] / np.linalg.norm(plane[:3])), offset_error,
+                              float(angles[index]), index if matched else None))
     return rows
 
 
@@ -66,24 +75,43 @@ def fit_planes_to_points(points: NDArray[np.float64], true: NDArray[np.float64])
     return np.array(planes).reshape(-1, 4)
 
 
+@dataclass(frozen=True)
+class BackendScores:
+    """A backend's map and trajectory against the truth (DESIGN.md's report keys); None
+    where nothing was mapped to compute it from."""
+
+    map_rms_m: float | None
+    reflector_points: int
+    ate_rmse_m: float | None
+    wall_offset_rmse_m: float | None
+    wall_angle_rmse_deg: float | None
+    walls_found: int
+    false_walls: int
+    walls: list[WallScore]
+
+
 def score_backend(
-    accepted, poses: NDArray[np.float64], planes: NDArray[np.float64], truth: NDArray[np.float64], true_planes: NDArray[np.float64]
-) -> dict:
-    points = place_points(accepted, poses)
+    pose_index: NDArray[np.int64], wall_points: NDArray[np.float64], poses: NDArray[np.float64],
+    planes: NDArray[np.float64], truth: NDArray[np.float64] | None, true_planes: NDArray[np.float64],
+) -> BackendScores:
+    """Scores of one backend: its map points (pose index, robot-frame wall point), its pose
+    estimates (K, 4), its planes (rows nx, ny, nz, d; none for dead reckoning, whose planes
+    are fitted to its points), against the true poses (K, 4) and planes."""
+    points = place_points(pose_index, wall_points, poses)
     distances = distance_to_nearest_plane(points, true_planes) if points.size else np.zeros(0)
     estimated = planes if planes.shape[0] else fit_planes_to_points(points, true_planes)
     walls = match_planes(estimated, true_planes)
-    matched = [w for w in walls if w["true_index"] is not None]
-    return {
-        "map_rms_m": float(np.sqrt(np.mean(distances**2))) if distances.size else None,
-        "reflector_points": int(points.shape[0]),
-        "ate_rmse_m": float(np.sqrt(np.mean(np.sum((poses[:, :3] - truth[:, :3]) ** 2, axis=1)))),
-        "wall_offset_rmse_m": float(np.sqrt(np.mean([w["offset_error_m"] ** 2 for w in matched]))) if matched else None,
-        "wall_angle_rmse_deg": float(np.sqrt(np.mean([w["angle_error_deg"] ** 2 for w in matched]))) if matched else None,
-        "walls_found": len({w["true_index"] for w in matched}),
-        "false_walls": len(walls) - len(matched),
-        "walls": walls,
-    }
+    matched = [w for w in walls if w.true_index is not None]
+    return BackendScores(
+        map_rms_m=float(np.sqrt(np.mean(distances**2))) if distances.size else None,
+        reflector_points=int(points.shape[0]),
+        ate_rmse_m=None if truth is None else float(np.sqrt(np.mean(np.sum((poses[:, :3] - truth[:, :3]) ** 2, axis=1)))),
+        wall_offset_rmse_m=float(np.sqrt(np.mean([w.offset_error_m**2 for w in matched]))) if matched else None,
+        wall_angle_rmse_deg=float(np.sqrt(np.mean([w.angle_error_deg**2 for w in matched]))) if matched else None,
+        walls_found=len({w.true_index for w in matched}),
+        false_walls=len(walls) - len(matched),
+        walls=walls,
+    )
 
 
 def perimeter_coverage(dimensions: NDArray[np.float64], trajectory_xy: NDArray[np.float64]) -> float:
@@ -105,5 +133,6 @@ def min_clearance(dimensions: NDArray[np.float64], trajectory_xy: NDArray[np.flo
     return float(np.min(np.concatenate([trajectory_xy, dimensions[:2] - trajectory_xy], axis=1)))
 
 
-def timing_summary(stages: dict[str, list[float]]) -> dict:
-    return {name: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))} for name, v in stages.items() if v}
+def timing_summary(stages: dict[str, NDArray[np.float64]]) -> dict[str, dict[str, float]]:
+    """Median and 95th percentile of each stage's per-step times (ms)."""
+    return {name: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))} for name, v in stages.items() if len(v)}

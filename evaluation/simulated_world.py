@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from frontend.array import ArrayGeometry
+from slam.geometry import PlanarMotion
 from sim import MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, execute_move, record, room_response, transducers
 
 
@@ -51,8 +52,13 @@ class SimulatedWorld:
         )
         return record(response.rirs, self._excitation, snr_db=self._snr_db, rng=self._rng)
 
-    def move(self, forward_m: float, turn_rad: float) -> tuple[float, float]:
+    def move(self, forward_m: float, turn_rad: float) -> PlanarMotion:
+        """Turn, then drive, with the wheels' errors; returns what the odometry reports."""
         outcome = execute_move(self.room, self.pose, MoveCommand(forward_m, turn_rad), self._noise, self._rng, self.array)
         self.truth.append(outcome.pose)
         self.collisions += int(outcome.collided)
-        return outcome.odometry.forward_m, outcome.odometry.turn_rad
+        return PlanarMotion.turn_then_drive(outcome.odometry.forward_m, outcome.odometry.turn_rad)
+
+    def truth_array(self) -> NDArray[np.float64]:
+        """The true poses so far, (K, 4): x, y, z, heading."""
+        return np.array([[p.x, p.y, p.z, p.heading] for p in self.truth])

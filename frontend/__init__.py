@@ -3,14 +3,16 @@
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from frontend.mls import deconvolve, deconvolve_hadamard, mls
-from frontend.observe import FrontendMethod, WallObservation, observe_walls
+from frontend.observe import WallObservation, observe_recording, observe_walls
 from frontend.peaks import PeakMethod, Peaks, find_peaks
+from frontend.settings import FrontendMethod, FrontendSettings
 
 __all__ = [
     "DEFAULT_ARRAY",
     "AcousticSlamError",
     "ArrayGeometry",
     "FrontendMethod",
+    "FrontendSettings",
     "PeakMethod",
     "Peaks",
     "WallObservation",
@@ -18,5 +20,6 @@ __all__ = [
     "deconvolve_hadamard",
     "find_peaks",
     "mls",
+    "observe_recording",
     "observe_walls",
 ]

@@ -11,8 +11,7 @@ form of eqs. 3.6-3.8, and the co-located wall d_r = d_v / 2 (appendix A.3).
 
 from __future__ import annotations
 
-import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,35 +20,21 @@ from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
 from frontend.localization import locate_thesis
+from frontend.mls import deconvolve
 from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
 from frontend.pulse import timing_information
+from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.direct_sound import estimate_speed_of_sound, measure_direct_sound
 from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
 
-#: Echo paths shorter than this (m) are not searched: they would put a wall within 0.3 m of
-#: the array, inside the robot's body, and the direct sound's own sidelobes live there.
-MIN_ECHO_PATH_M = 0.6
-DEFAULT_MAX_PATH_M = 20.0
 #: How much of an RIR `observe_walls` needs at 44.1 kHz (186 ms): every path up to the default
 #: maximum (20 m, 2572 samples) and a tail past it whose last quarter gives the noise floor.
 RESPONSE_SAMPLES = 8192
-#: Least model error on every peak's timing (samples), added to the noise-limited spread;
-#: larger where the direct sound shows the pulse model misfits (a pulse not of sinc shape).
-TIMING_FLOOR_SAMPLES = 0.005
-#: A pulse fit whose residual energy exceeds MISFIT_SIGMAS^2 noise variances, and
+#: A pulse fit whose residual energy exceeds misfit_sigmas^2 noise variances (a setting), and
 #: (amplitude x the larger of MISFIT_FRACTION and MISFIT_FACTOR times the direct sound's own
 #: misfit)^2, was bent by an arrival it did not resolve.
-MISFIT_SIGMAS = 6.0
 MISFIT_FRACTION = 1e-4
 MISFIT_FACTOR = 4.0
-BLENDED_CONFIDENCE = 0.3
-#: A wall whose point lies this far (m) behind a nearer observed wall is a higher-order phantom.
-BEHIND_TOLERANCE_M = 0.05
-
-
-class FrontendMethod(enum.Enum):
-    THESIS = "thesis"
-    DEFAULT = "default"
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,9 +54,10 @@ class WallObservation:
     delays : (4,) array
         The echo's arrival at each microphone (samples).
     first_order_confidence : float
-        1.0 when nothing in this scan contradicts a clean first-order wall; 0.05 when the wall
-        lies behind another, nearer wall of the same scan (a higher-order phantom); times 0.3
-        when a channel's echo was bent by an arrival the pulse fit could not separate.
+        1.0 when nothing in this scan contradicts a clean first-order wall;
+        `FrontendSettings.phantom_confidence` (0.05) when the wall lies behind another, nearer
+        wall of the same scan (a higher-order phantom); times `blended_confidence` (0.3) when
+        a channel's echo was bent by an arrival the pulse fit could not separate.
     """
 
     normal: NDArray[np.float64]
@@ -110,9 +96,8 @@ def observe_walls(
     *,
     array: ArrayGeometry = DEFAULT_ARRAY,
     c: float = 343.0,
-    method: str | FrontendMethod = "default",
-    estimate_c: bool = False,
-    max_path_m: float = DEFAULT_MAX_PATH_M,
+    method: str | FrontendMethod | None = None,
+    settings: FrontendSettings | None = None,
     expected_planes: ArrayLike | None = None,
 ) -> list[WallObservation]:
     """Wall observations in the robot frame from one RIR per microphone.
@@ -124,34 +109,76 @@ def observe_walls(
     fs : float
         Sample rate (Hz).
     array : ArrayGeometry
+        Where the microphones and the loudspeaker are (robot frame, m).
     c : float
-        Speed of sound (m/s); with `estimate_c`, only the starting guess.
-    method : "default" or "thesis"
-    estimate_c : bool
-        Measure c from the direct-sound delays (the loudspeaker-microphone distances are known).
-    max_path_m : float
-        Longest echo path searched in default mode (m).
+        Speed of sound (m/s); with `settings.estimate_speed_of_sound`, only the starting guess.
+    method : "default" or "thesis", optional
+        Overrides `settings.method`.
+    settings : FrontendSettings, optional
+        Thresholds and options (the defaults if not given).
     expected_planes : (K, 4) array, optional
         Walls the robot expects to see, robot frame (nx, ny, nz, d): their echoes are looked
-        for with a lower threshold where they should arrive (default mode).
+        for with a lower threshold where they should arrive (default mode). This is the map's
+        feedback to the ears: `observe_recording` takes it too.
 
     Returns
     -------
-    list of WallObservation, nearest first.
+    list of WallObservation
+        Nearest first.
     """
-    try:
-        mode = FrontendMethod(method)
-    except ValueError:
-        choices = ", ".join(m.value for m in FrontendMethod)
-        raise AcousticSlamError(f"unknown frontend method {method!r}: choose one of {choices}") from None
+    settings = settings or FrontendSettings()
+    if method is not None:
+        try:
+            settings = replace(settings, method=FrontendMethod(method))
+        except ValueError:
+            choices = ", ".join(m.value for m in FrontendMethod)
+            raise AcousticSlamError(f"unknown frontend method {method!r}: choose one of {choices}") from None
     if not (np.isfinite(fs) and fs > 0):
         raise AcousticSlamError(f"the sample rate must be positive, got fs = {fs}")
     if not (np.isfinite(c) and c > 0):
         raise AcousticSlamError(f"the speed of sound must be positive, got c = {c}")
     h = _checked_rirs(rirs, array)
-    if mode is FrontendMethod.THESIS:
+    if settings.method is FrontendMethod.THESIS:
         return _observe_thesis(h, fs, c, array)
-    return _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes)
+    return _observe_default(h, fs, c, array, settings, expected_planes)
+
+
+def observe_recording(
+    recording: ArrayLike,
+    excitation: NDArray[np.float64] | None,
+    *,
+    array: ArrayGeometry = DEFAULT_ARRAY,
+    settings: FrontendSettings | None = None,
+    expected_planes: ArrayLike | None = None,
+) -> list[WallObservation]:
+    """Wall observations from what the microphones recorded: the ears' one entry point.
+
+    Parameters
+    ----------
+    recording : (4, N) array
+        One steady-state period of each microphone's recording of `excitation`, or the RIRs
+        themselves when `excitation` is None (the ideal impulse).
+    excitation : (N,) array or None
+        The periodic excitation played (an MLS period), or None.
+    array : ArrayGeometry
+        The array, its sample rate (Hz) and assumed speed of sound (m/s).
+    settings : FrontendSettings, optional
+    expected_planes : (K, 4) array, optional
+        The map's walls seen from the robot's current pose estimate (robot frame, rows nx, ny,
+        nz, d): the ears listen for their echoes with a lower threshold (see `observe_walls`).
+
+    Returns
+    -------
+    list of WallObservation
+        Nearest first.
+    """
+    settings = settings or FrontendSettings()
+    if excitation is None:
+        rirs = np.asarray(recording, dtype=np.float64)
+    else:
+        rirs = deconvolve(recording, excitation, rir_samples=min(RESPONSE_SAMPLES, np.asarray(excitation).size))
+    expected = expected_planes if settings.method is FrontendMethod.DEFAULT else None
+    return observe_walls(rirs, array.fs, array=array, c=array.c, settings=settings, expected_planes=expected)
 
 
 def _observe_thesis(h, fs, c, array):
@@ -180,22 +207,24 @@ def thesis_wall_point_covariance(ranges_m: NDArray[np.float64], edge_m: float, r
     return 0.25 * range_variance * jacobian @ jacobian.T
 
 
-def _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes):
+def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_planes):
     direct = measure_direct_sound(h, array, fs, c)
-    if estimate_c:
+    if settings.estimate_speed_of_sound:
         c = estimate_speed_of_sound(direct.delays_samples, array, fs)
     samples_per_metre = fs / c
-    start = direct.delays_samples.max() + MIN_ECHO_PATH_M * samples_per_metre
-    end = int(np.ceil(max_path_m * samples_per_metre)) + 3
+    start = direct.delays_samples.max() + settings.min_echo_path_m * samples_per_metre
+    end = int(np.ceil(settings.max_path_m * samples_per_metre)) + 3
     information = timing_information(direct.bandwidth)
     # the pulse model's own error, as the direct sound shows it, floors every peak's timing
-    timing_floor = max(TIMING_FLOOR_SAMPLES, 2.0 * direct.model_misfit / np.sqrt(information))
+    timing_floor = max(settings.timing_floor_samples, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
     delays, amplitudes, sigmas, noises, blended = [], [], [], [], []
     expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre)
     for peaks in find_peaks_per_channel(
-        h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected
+        h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
+        detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
     ):
+        assert peaks.fit_residuals is not None  # the pulse fit always leaves its residuals
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
         # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
         noise = np.maximum(peaks.noise_sigma, np.sqrt(peaks.fit_residuals / 3.0))
@@ -204,18 +233,20 @@ def _observe_default(h, fs, c, array, estimate_c, max_path_m, expected_planes):
         amplitudes.append(peaks.amplitudes)
         sigmas.append(np.hypot(spread, timing_floor))
         noises.append(noise)
-        blended.append(peaks.fit_residuals > np.maximum(MISFIT_SIGMAS**2 * peaks.noise_sigma**2, (misfit * peaks.amplitudes) ** 2))
-    groups = group_consistent(delays, amplitudes, sigmas, array.microphones, samples_per_metre, amplitude_sigmas=noises)
+        blended.append(peaks.fit_residuals > np.maximum(settings.misfit_sigmas**2 * peaks.noise_sigma**2, (misfit * peaks.amplitudes) ** 2))
+    groups = group_consistent(
+        delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises
+    )
     if len(groups) == 0:
         return []
     virtual = groups.located.positions
     normals, offsets = wall_bisector(virtual, array.source)
     jacobian = wall_point_jacobian(virtual, array.source)
     covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
-    confidence = _first_order_confidence(normals, offsets)
+    confidence = _first_order_confidence(normals, offsets, settings)
     # an echo bent by an unresolved neighbour in any channel gives a less certain wall
     bent = np.any([blended[ch][groups.peak_index[:, ch]] for ch in range(h.shape[0])], axis=0)
-    confidence = np.where(bent, BLENDED_CONFIDENCE * confidence, confidence)
+    confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
     order = np.argsort(offsets)
     return [
         WallObservation(normals[g], float(offsets[g]), covariances[g], virtual[g], groups.delays_samples[g], float(confidence[g]))
@@ -234,9 +265,9 @@ def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre:
     return np.linalg.norm(array.microphones[:, None, :] - images[None, :, :], axis=2) * samples_per_metre
 
 
-def _first_order_confidence(normals: NDArray[np.float64], offsets: NDArray[np.float64]) -> NDArray[np.float64]:
-    """0.05 for a wall whose point lies behind a nearer observed wall, else 1."""
+def _first_order_confidence(normals: NDArray[np.float64], offsets: NDArray[np.float64], settings: FrontendSettings) -> NDArray[np.float64]:
+    """`phantom_confidence` for a wall whose point lies behind a nearer observed wall, else 1."""
     points = wall_points(normals, offsets)
     signed = points @ normals.T + offsets[None, :]  # [j, i]: wall j's point against plane i
-    behind = (signed < -BEHIND_TOLERANCE_M) & (offsets[None, :] < offsets[:, None])
-    return np.where(np.any(behind, axis=1), 0.05, 1.0)
+    behind = (signed < -settings.behind_tolerance_m) & (offsets[None, :] < offsets[:, None])
+    return np.where(np.any(behind, axis=1), settings.phantom_confidence, 1.0)

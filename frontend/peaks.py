@@ -119,9 +119,9 @@ def noise_floors(rirs: NDArray[np.float64], search_end: int) -> list[float]:
     return [float(v) for v in noise_sigma(rirs[:, start:])]
 
 
-def detection_threshold(noise: float, rir: NDArray[np.float64]) -> float:
-    """NOISE_SIGMAS noise sigmas, and at least RELATIVE_FLOOR of the strongest sample."""
-    return max(NOISE_SIGMAS * noise, RELATIVE_FLOOR * float(np.max(np.abs(rir))))
+def detection_threshold(noise: float, rir: NDArray[np.float64], sigmas: float = NOISE_SIGMAS) -> float:
+    """`sigmas` noise sigmas, and at least RELATIVE_FLOOR of the strongest sample."""
+    return max(sigmas * noise, RELATIVE_FLOOR * float(np.max(np.abs(rir))))
 
 
 def local_maxima(
@@ -242,14 +242,17 @@ def find_peaks_per_channel(
     bandwidth: float | None = None,
     sidelobes: float | None = None,
     expected: NDArray[np.float64] | None = None,
+    detection_sigmas: float = NOISE_SIGMAS,
+    expected_sigmas: float = EXPECTED_SIGMAS,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
 
     `sidelobes` is the pulse's sidelobe level (see `sidelobe_level`); by default it is
     measured, like the bandwidth, on each row's strongest peak. `expected` (M, K) are arrival
     times (samples) where echoes are predicted: within EXPECTED_WINDOW samples of them the
-    threshold is lowered to EXPECTED_SIGMAS noise sigmas (a false alarm in so few samples is
-    rare, and one that is not matched in all four channels forms no group).
+    threshold is lowered to `expected_sigmas` noise sigmas (a false alarm in so few samples is
+    rare, and one that is not matched in all four channels forms no group). Elsewhere it is
+    `detection_sigmas` noise sigmas, unless `threshold` is given.
     """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):
@@ -260,11 +263,11 @@ def find_peaks_per_channel(
     if sidelobes is None:
         sidelobes = max(sidelobe_level(row, int(k)) for row, k in zip(h, strongest))
     noises = noise_floors(h, end)
-    levels = [detection_threshold(noise, row) if threshold is None else float(threshold) for noise, row in zip(noises, h)]
+    levels = [detection_threshold(noise, row, detection_sigmas) if threshold is None else float(threshold) for noise, row in zip(noises, h)]
     indices = [local_maxima(row, level, int(start), end, sidelobes) for row, level in zip(h, levels)]
     lowest = list(levels)  # the least threshold a row's peaks may have passed
     if expected is not None:
-        lowest = [min(level, expected_threshold(noise, row)) for noise, row, level in zip(noises, h, levels)]
+        lowest = [min(level, expected_threshold(noise, row, expected_sigmas)) for noise, row, level in zip(noises, h, levels)]
         indices = [
             _with_expected(row, index, times, low, int(start), end, sidelobes)
             for row, index, times, low in zip(h, indices, np.atleast_2d(expected), lowest)
@@ -316,10 +319,10 @@ def _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth):
     return refit_without(flat, tau, amplitude, cost, strong, bandwidth)
 
 
-def expected_threshold(noise: float, rir: NDArray[np.float64]) -> float:
-    """The threshold near a predicted arrival: EXPECTED_SIGMAS noise sigmas (and at least
+def expected_threshold(noise: float, rir: NDArray[np.float64], sigmas: float = EXPECTED_SIGMAS) -> float:
+    """The threshold near a predicted arrival: `sigmas` noise sigmas (and at least
     RELATIVE_FLOOR of the strongest sample)."""
-    return max(EXPECTED_SIGMAS * noise, RELATIVE_FLOOR * float(np.max(np.abs(rir))))
+    return max(sigmas * noise, RELATIVE_FLOOR * float(np.max(np.abs(rir))))
 
 
 def _with_expected(row, index, times, low, start, end, sidelobes):

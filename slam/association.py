@@ -1,302 +1,358 @@
-"""Data association of wall observations with plane landmarks.
+"""One data-association policy for every backend: gating, tentative planes, confirmation,
+phantom tests and retirement. The backends differ only in their estimator.
 
-An observation joins the landmark with the smallest Mahalanobis distance inside a gate;
-otherwise it starts a tentative landmark, which becomes a wall once K consistent observations
-from different poses agree with it. A second-order image's plane turns and shifts as the robot
-moves, so it never collects K consistent observations and is dropped.
+Each step, a backend hands the policy its pose estimate (with covariance), the frontend's
+observations and its current estimates of the confirmed planes. An observation joins the
+confirmed plane nearest in Mahalanobis distance inside the gate (on the wall point, where the
+frontend's covariance lives); otherwise, unless known planes explain its echo as a
+higher-order image, it joins the nearest tentative plane inside the gate or starts one. A
+tentative plane is confirmed once sightings from `confirmations` distinct poses agree on it
+and most of them are not images of planes known since; one not seen for `tentative_steps`
+steps is dropped. A second-order image's plane turns and shifts as the robot moves, so it
+never collects consistent sightings. A confirmed plane most of whose latest echoes turn out to
+be images of the other confirmed planes is retired (`retire`).
+
+The policy also keeps the map points: every sighting that joined a plane still confirmed.
 """
 
 from __future__ import annotations
 
+from array import array
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
-import gtsam
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
-#: chi-square(3) at 99.9 %: the gate on an observation's Mahalanobis distance.
-GATE_CHI2 = 16.3
-#: Uncertainty added to every comparison for the landmark's own estimate.
-STATE_SIGMAS = np.array([0.005, 0.005, 0.01])  # two normal-direction coordinates (rad), d (m)
-CONFIRMATIONS = 3
-#: Observations of a tentative landmark must come from poses this far apart (m) or turned (rad).
-MIN_BASELINE_M = 0.1
-MIN_BASELINE_RAD = 0.05
-#: Tentative landmarks not seen for this many steps are dropped.
-TENTATIVE_STEPS = 40
-#: An echo whose image source lies this near (m) the second-order image of two known planes
-#: is that image, not a wall (more where the image source itself is less certain).
-EXPLAINED_M = 0.1
+from frontend.observe import WallObservation
+from frontend.settings import check_bounds, setting
+from slam.gating import LANDMARK_SIGMAS, gate_distances
+from slam.phantoms import EXPLAINED_M, behind_nearer, explained_as_image, explained_by_map
 
 
-def mirror(point: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np.float64]:
-    """`point` mirrored in the plane (nx, ny, nz, d), n unit."""
-    return point - 2.0 * (plane[:3] @ point + plane[3]) * plane[:3]
+@dataclass(frozen=True)
+class AssociationSettings:
+    """Which observations join which plane, and when a plane is believed (every backend)."""
 
+    SECTION: ClassVar[str] = "association"
 
-def explained_as_image(
-    virtual_source: NDArray[np.float64],
-    source: NDArray[np.float64],
-    planes: list[NDArray[np.float64]] | NDArray[np.float64],
-    tolerance_m: float | NDArray[np.float64] = EXPLAINED_M,
-    max_order: int = 2,
-) -> NDArray[np.bool_]:
-    """Whether the image source (world frame) is the loudspeaker mirrored in two to
-    `max_order` different known planes in turn: a higher-order echo, whose bisector plane is a
-    phantom. (A plane used twice adds nothing new: between perpendicular walls the mirrors
-    commute, so floor, wall, floor is the wall's own first-order image.) In a small room third-order echoes are strong
-    enough to be heard; a robot driving along a wall sees their phantom planes stay put.
-
-    Several echoes at once: `virtual_source` and `source` (S, 3), `tolerance_m` (S,) or one
-    value; the answer is then (S,), else a 0-d array."""
-    p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
-    virtual = np.asarray(virtual_source, dtype=np.float64)
-    echoes = virtual.reshape(-1, 3)
-    sources = np.broadcast_to(np.asarray(source, dtype=np.float64), virtual.shape).reshape(-1, 3)
-    tolerance = np.broadcast_to(np.asarray(tolerance_m, dtype=np.float64), virtual.shape[:-1]).reshape(-1)
-    explained = _explained_kernel(
-        np.ascontiguousarray(echoes), np.ascontiguousarray(sources), np.ascontiguousarray(p[:, :3]),
-        np.ascontiguousarray(p[:, 3]), np.ascontiguousarray(tolerance), int(max_order),
+    min_confidence: float = setting(
+        0.5, "observations the frontend gives a lower first-order confidence are not used", low=0.0, high=1.0
     )
-    return explained.reshape(virtual.shape[:-1])
-
-
-@njit(cache=True)
-def _explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
-    """Depth-first over the chains of distinct planes, up to max_order mirrors, per echo."""
-    n_planes = normals.shape[0]
-    explained = np.zeros(virtual.shape[0], dtype=np.bool_)
-    images = np.empty((max_order + 1, 3))  # images[k]: the source after k mirrors
-    chain = np.empty(max_order, dtype=np.int64)  # the plane of each mirror
-    next_plane = np.empty(max_order, dtype=np.int64)
-    for e in range(virtual.shape[0]):
-        for axis in range(3):
-            images[0, axis] = source[e, axis]
-        depth, next_plane[0] = 0, 0
-        while depth >= 0 and not explained[e]:
-            j = next_plane[depth]
-            if j == n_planes:
-                depth -= 1
-                continue
-            next_plane[depth] = j + 1
-            fresh = True  # a plane used twice adds nothing new
-            for level in range(depth):
-                fresh = fresh and chain[level] != j
-            if not fresh:
-                continue
-            chain[depth] = j
-            side = offsets[j]
-            for axis in range(3):
-                side += images[depth, axis] * normals[j, axis]
-            distance2 = 0.0
-            for axis in range(3):
-                images[depth + 1, axis] = images[depth, axis] - 2.0 * side * normals[j, axis]
-                distance2 += (images[depth + 1, axis] - virtual[e, axis]) ** 2
-            if depth >= 1 and distance2 < tolerance[e] ** 2:
-                explained[e] = True
-            elif depth + 1 < max_order:
-                depth += 1
-                next_plane[depth] = 0
-    return explained
-
-
-def explained_by_map(
-    virtual_source: NDArray[np.float64],
-    source: NDArray[np.float64],
-    tolerance_m: float,
-    confirmed: NDArray[np.float64],
-    tentative: NDArray[np.float64],
-    position: NDArray[np.float64],
-    own: NDArray[np.float64],
-) -> bool:
-    """Whether the map explains one echo (seen as the plane `own`) as a higher-order image:
-    second order with the confirmed and the tentative planes, third order with the confirmed
-    ones; in each set, planes behind a nearer one (`own` included) explain nothing (see
-    `behind_nearer`). One compiled call for what `behind_nearer` and `explained_as_image`
-    do in four."""
-    return bool(
-        _explained_by_map_kernel(
-            np.asarray(virtual_source, dtype=np.float64), np.asarray(source, dtype=np.float64), float(tolerance_m),
-            np.ascontiguousarray(confirmed, dtype=np.float64).reshape(-1, 4),
-            np.ascontiguousarray(tentative, dtype=np.float64).reshape(-1, 4),
-            np.asarray(position, dtype=np.float64), np.ascontiguousarray(own, dtype=np.float64).reshape(1, 4),
-        )
+    gate_chi2: float = setting(16.3, "gate on an observation's squared Mahalanobis distance (chi-square(3) at 99.9 %)",
+                               above=0.0)
+    landmark_normal_sigma_rad: float = setting(
+        LANDMARK_SIGMAS[0], "uncertainty allowed for a plane's own normal estimate in the gate (rad)", low=0.0
     )
-
-
-@njit(cache=True)
-def _explained_by_map_kernel(virtual, source, tolerance, confirmed, tentative, position, own):
-    every = np.concatenate((confirmed, tentative))
-    echoes, sources, tolerances = virtual.reshape(1, 3), source.reshape(1, 3), np.full(1, tolerance)
-    for planes, order in ((every, 2), (confirmed, 3)):
-        behind = _behind_kernel(planes, np.concatenate((planes, own)), position)
-        kept = planes[~behind]
-        if _explained_kernel(echoes, sources, np.ascontiguousarray(kept[:, :3]), np.ascontiguousarray(kept[:, 3]), tolerances, order)[0]:
-            return True
-    return False
-
-
-#: A plane most (this fraction) of whose latest RETIRE_SAMPLE echoes known planes explain as
-#: higher-order images is a phantom: it is not confirmed, or it is retired.
-RETIRE_FRACTION = 0.5
-RETIRE_SAMPLE = 20
-
-
-#: Planes whose normals lie this near (cosine) face the same way; the farther one of such a
-#: pair, by more than BEHIND_M, lies behind the nearer one.
-SAME_FACING_COSINE = np.cos(np.deg2rad(10.0))
-BEHIND_M = 0.05
-
-
-def behind_nearer(
-    planes: list[NDArray[np.float64]] | NDArray[np.float64],
-    position: NDArray[np.float64],
-    also: NDArray[np.float64] | None = None,
-) -> NDArray[np.bool_]:
-    """Which planes (rows nx, ny, nz, d, normals into the room) lie behind a nearer plane
-    facing the same way (among them and the plane `also`), seen from `position`: in a convex
-    room such a plane cannot be a wall, so it explains no echo. (A phantom from two parallel
-    walls explains the wall it came from, with the other wall; the wall must not be taken for
-    the phantom.)"""
-    p = np.asarray(planes, dtype=np.float64).reshape(-1, 4)
-    q = p if also is None else np.vstack([p, np.asarray(also, dtype=np.float64).reshape(-1, 4)])
-    return _behind_kernel(np.ascontiguousarray(p), np.ascontiguousarray(q), np.asarray(position, dtype=np.float64))
-
-
-@njit(cache=True)
-def _behind_kernel(p, q, position):
-    behind = np.zeros(p.shape[0], dtype=np.bool_)
-    nearer_distance = np.array([np.dot(q[j, :3], position) + q[j, 3] for j in range(q.shape[0])])
-    for i in range(p.shape[0]):
-        distance = np.dot(p[i, :3], position) + p[i, 3]
-        for j in range(q.shape[0]):
-            if np.dot(p[i, :3], q[j, :3]) > SAME_FACING_COSINE and nearer_distance[j] < distance - BEHIND_M:
-                behind[i] = True
-    return behind
-
-
-#: Planes this far apart in normal (cosine) or offset (m) are not compared further.
-PREFILTER_COSINE = np.cos(np.deg2rad(30.0))
-PREFILTER_OFFSET_M = 1.5
-
-
-def gate_distances(
-    world_planes: NDArray[np.float64],
-    rotation: NDArray[np.float64],
-    translation: NDArray[np.float64],
-    pose_covariance: NDArray[np.float64],
-    wall_points: NDArray[np.float64],
-    covariances: NDArray[np.float64],
-    floor_sigmas: tuple[float, float] = (0.0, 0.0),
-) -> NDArray[np.float64]:
-    """Squared Mahalanobis distances (n, m) of n wall points measured at a pose (robot frame,
-    their 3 x 3 covariances) from m world planes (rows nx, ny, nz, d) seen from that pose.
-
-    The comparison is made on the wall point (-d n of the plane in the robot frame), where the
-    frontend's covariance lives; the pose's uncertainty (6 x 6, GTSAM's tangent order: body
-    rotation, then body translation) is carried in through the Jacobian of the predicted
-    point, and each side's plane uncertainty (STATE_SIGMAS for the landmark, `floor_sigmas`
-    for the measurement: normal in rad, offset in m) becomes |w| sigma across the normal and
-    sigma along it. Planes that are not roughly alike (normals more than 30 degrees apart, so
-    never opposite ones, or offsets 1.5 m apart) are at infinity.
-    """
-    planes = np.ascontiguousarray(world_planes, dtype=np.float64).reshape(-1, 4)
-    w = np.ascontiguousarray(wall_points, dtype=np.float64).reshape(-1, 3)
-    normal_variance = floor_sigmas[0] ** 2 + STATE_SIGMAS[0] ** 2
-    offset_variance = floor_sigmas[1] ** 2 + STATE_SIGMAS[2] ** 2
-    return _gate_kernel(
-        planes, np.ascontiguousarray(rotation, dtype=np.float64), np.asarray(translation, dtype=np.float64),
-        np.ascontiguousarray(pose_covariance, dtype=np.float64), w,
-        np.ascontiguousarray(covariances, dtype=np.float64).reshape(-1, 3, 3), normal_variance, offset_variance,
+    landmark_offset_sigma_m: float = setting(
+        LANDMARK_SIGMAS[1], "uncertainty allowed for a plane's own offset estimate in the gate (m)", low=0.0
     )
-
-
-@njit(cache=True)
-def _gate_kernel(planes, rotation, translation, pose_covariance, w, covariances, normal_variance, offset_variance):
-    n_points, n_planes = w.shape[0], planes.shape[0]
-    d2 = np.full((n_points, n_planes), np.inf)
-    jacobian, total, error = np.empty((3, 6)), np.empty((3, 3)), np.empty(3)
-    for j in range(n_planes):
-        # the plane in the robot frame: R^T n and n . t + d
-        normal = np.zeros(3)
-        offset = planes[j, 3]
-        for r in range(3):
-            offset += planes[j, r] * translation[r]
-            for c in range(3):
-                normal[r] += rotation[c, r] * planes[j, c]
-        # a body rotation omega turns the normal by n x omega; a body translation v adds n . v
-        # to d; the predicted wall point is -d n
-        skew = ((0.0, -normal[2], normal[1]), (normal[2], 0.0, -normal[0]), (-normal[1], normal[0], 0.0))
-        for r in range(3):
-            for c in range(3):
-                jacobian[r, c] = -offset * skew[r][c]
-                jacobian[r, 3 + c] = -normal[r] * normal[c]
-        pose_term = jacobian @ pose_covariance @ jacobian.T
-        for i in range(n_points):
-            distance = np.sqrt(w[i, 0] ** 2 + w[i, 1] ** 2 + w[i, 2] ** 2)
-            cosine = -(w[i, 0] * normal[0] + w[i, 1] * normal[1] + w[i, 2] * normal[2]) / distance
-            if cosine <= PREFILTER_COSINE or abs(offset - distance) >= PREFILTER_OFFSET_M:
-                continue
-            for r in range(3):
-                error[r] = w[i, r] + offset * normal[r]
-                for c in range(3):
-                    radial = w[i, r] * w[i, c] / distance**2
-                    across = (1.0 if r == c else 0.0) - radial
-                    total[r, c] = covariances[i, r, c] + pose_term[r, c] + distance**2 * normal_variance * across + offset_variance * radial
-            d2[i, j] = _mahalanobis3(total, error)
-    return d2
-
-
-@njit(cache=True)
-def _mahalanobis3(s, e):
-    """e^T s^-1 e for a symmetric positive definite 3 x 3 s, by its Cholesky factor."""
-    l00 = np.sqrt(s[0, 0])
-    l10 = s[1, 0] / l00
-    l20 = s[2, 0] / l00
-    l11 = np.sqrt(s[1, 1] - l10 * l10)
-    l21 = (s[2, 1] - l20 * l10) / l11
-    l22 = np.sqrt(s[2, 2] - l20 * l20 - l21 * l21)
-    y0 = e[0] / l00
-    y1 = (e[1] - l10 * y0) / l11
-    y2 = (e[2] - l20 * y0 - l21 * y1) / l22
-    return y0 * y0 + y1 * y1 + y2 * y2
-
-
-@dataclass(eq=False)  # compared by identity: its fields hold arrays
-class Sighting:
-    """One observation of a plane: which pose, the measured plane (pose frame), its covariance."""
-
-    pose_index: int
-    plane: gtsam.OrientedPlane3
-    covariance: NDArray[np.float64]
-    virtual_source: NDArray[np.float64]  # world frame, where the echo's image source was
-    source: NDArray[np.float64]  # world frame, where the loudspeaker was
-    tolerance_m: float = EXPLAINED_M  # how near a known higher-order image explains it
-
-
-@dataclass(eq=False)  # compared by identity: its fields hold arrays
-class Tentative:
-    """A plane seen too few times to be trusted: its world-frame estimate and its sightings."""
-
-    world_plane: gtsam.OrientedPlane3
-    sightings: list[Sighting] = field(default_factory=list)
-    last_step: int = 0
-    coefficients: NDArray[np.float64] = field(init=False)  # the plane as a row (nx, ny, nz, d)
+    floor_normal_sigma_rad: float = setting(
+        2e-4, "least uncertainty of one observation's normal (rad), in the gate and the factor graph's factors", above=0.0
+    )
+    floor_offset_sigma_m: float = setting(
+        2e-4, "least uncertainty of one observation's offset (m), in the gate and the factor graph's factors", above=0.0
+    )
+    confirmations: int = setting(3, "sightings from distinct poses that confirm a tentative plane", low=1)
+    min_baseline_m: float = setting(0.1, "poses this far apart (m) count as distinct", low=0.0)
+    min_baseline_deg: float = setting(float(np.rad2deg(0.05)), "poses turned this far apart (degrees) count as distinct",
+                                      low=0.0)
+    tentative_steps: int = setting(40, "a tentative plane not seen for this many steps is dropped", low=1)
+    explained_m: float = setting(
+        EXPLAINED_M, "an echo this near (m) a known higher-order image is that image (more where it is less certain)",
+        low=0.0,
+    )
+    retire_fraction: float = setting(
+        0.5, "a plane with at least this fraction of its latest echoes explained as images is a phantom", above=0.0,
+        high=1.0,
+    )
+    retire_sample: int = setting(20, "how many of a plane's latest echoes the phantom test looks at", low=1)
+    retire_every_steps: int = setting(10, "how often (steps) confirmed planes are tested for phantoms", low=1)
 
     def __post_init__(self) -> None:
-        self.coefficients = self.world_plane.planeCoefficients()
+        check_bounds(self)
 
 
-def distinct_poses(sightings: list[Sighting], poses: dict[int, gtsam.Pose3]) -> int:
-    """How many sightings come from poses that differ from each other by the baseline."""
-    kept: list[gtsam.Pose3] = []
-    for sighting in sightings:
-        pose = poses[sighting.pose_index]
-        if all(
-            np.linalg.norm(pose.translation() - other.translation()) >= MIN_BASELINE_M
-            or abs(pose.rotation().between(other.rotation()).yaw()) >= MIN_BASELINE_RAD
-            for other in kept
-        ):
-            kept.append(pose)
-    return len(kept)
+@dataclass(frozen=True)
+class PoseEstimate:
+    """A backend's estimate of the robot's pose at a step (world frame)."""
+
+    index: int
+    rotation: NDArray[np.float64]  # (3, 3), robot to world
+    translation: NDArray[np.float64]  # (3,), m
+    covariance: NDArray[np.float64]  # (6, 6), GTSAM's tangent order: body rotation, body translation
+
+
+@dataclass(frozen=True, eq=False)  # compared by identity: its fields hold arrays
+class Sighting:
+    """One observation filed by the policy: which pose, what was measured (robot frame), the
+    plane it shows in the world (from the pose estimate at the time), and where its echo's
+    image source and the loudspeaker were."""
+
+    pose_index: int
+    wall_point: NDArray[np.float64]  # robot frame, m
+    covariance: NDArray[np.float64]  # the wall point's, m^2
+    world_plane: NDArray[np.float64]  # (nx, ny, nz, d)
+    virtual_source: NDArray[np.float64]  # world frame
+    source: NDArray[np.float64]  # world frame
+    tolerance_m: float  # how near a known higher-order image explains it
+
+
+@dataclass(eq=False)
+class _Tentative:
+    plane: NDArray[np.float64]  # the first sighting's world plane: tentative planes keep it
+    sightings: list[Sighting]
+    last_step: int
+
+
+@dataclass(frozen=True)
+class Promotion:
+    """A tentative plane confirmed this step: its landmark number, its world plane (the first
+    sighting's) and the sightings that confirmed it."""
+
+    landmark: int
+    plane: NDArray[np.float64]
+    sightings: tuple[Sighting, ...]
+
+
+@dataclass(frozen=True)
+class StepAssociation:
+    """What a step's observations did: planes confirmed, then sightings that joined confirmed
+    planes (those just confirmed included), in the order of the observations."""
+
+    promoted: tuple[Promotion, ...]
+    joined: tuple[tuple[int, Sighting], ...]
+
+
+@dataclass
+class _Landmark:
+    """A confirmed plane's record: its map points and its latest echoes."""
+
+    pose_index: array = field(default_factory=lambda: array("q"))
+    wall_points: array = field(default_factory=lambda: array("d"))
+    echoes: deque = field(default_factory=deque)  # (virtual_source, source, tolerance_m)
+
+    def add(self, sighting: Sighting, sample: int) -> None:
+        self.pose_index.append(sighting.pose_index)
+        self.wall_points.extend(sighting.wall_point)
+        self.echoes.append((sighting.virtual_source, sighting.source, sighting.tolerance_m))
+        while len(self.echoes) > sample:
+            self.echoes.popleft()
+
+
+def world_planes(wall_points: NDArray[np.float64], rotation: NDArray[np.float64], translation: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The planes (rows nx, ny, nz, d, world frame) whose nearest points to the robot are the
+    wall points (robot frame, rows): n = R (-w / |w|), d = |w| - n . t."""
+    w = np.asarray(wall_points, dtype=np.float64).reshape(-1, 3)
+    distance = np.sqrt(np.sum(w * w, axis=1))
+    normals = (-w / distance[:, None]) @ rotation.T
+    return np.column_stack([normals, distance - normals @ translation])
+
+
+#: A backend's current estimate of an earlier pose: its position (world frame, m) and yaw (rad).
+PoseLookup = Callable[[int], tuple[NDArray[np.float64], float]]
+
+
+class AssociationPolicy:
+    """The tentative -> confirmed -> retired lifecycle of wall planes, for any backend.
+
+    Parameters
+    ----------
+    settings : AssociationSettings
+    source : (3,) array
+        The loudspeaker in the robot frame (m).
+    pose_of : callable
+        The backend's current estimate of the pose of a step (this step's included): whether
+        sightings came from distinct poses is judged on the latest estimates.
+    """
+
+    def __init__(self, settings: AssociationSettings, source: NDArray[np.float64], pose_of: PoseLookup):
+        self.settings = settings
+        self._source = np.asarray(source, dtype=np.float64)
+        self._pose_of = pose_of
+        self._tentative: list[_Tentative] = []
+        self._landmarks: dict[int, _Landmark] = {}
+        self._next = 0
+
+    @property
+    def landmarks(self) -> list[int]:
+        """The confirmed planes' numbers."""
+        return list(self._landmarks)
+
+    def associate(
+        self, pose: PoseEstimate, observations: Sequence[WallObservation], planes: Mapping[int, NDArray[np.float64]]
+    ) -> StepAssociation:
+        """File one step's observations.
+
+        Parameters
+        ----------
+        pose : PoseEstimate
+            The backend's current pose estimate and its covariance.
+        observations : sequence of WallObservation
+            The step's observations (robot frame); those below `min_confidence` are ignored.
+        planes : mapping
+            The backend's current estimate of every confirmed plane, landmark -> (nx, ny, nz, d).
+
+        Returns
+        -------
+        StepAssociation
+        """
+        s = self.settings
+        used = [o for o in observations if o.first_order_confidence >= s.min_confidence]
+        promoted: list[Promotion] = []
+        joined: list[tuple[int, Sighting]] = []
+        known = {key: np.asarray(planes[key], dtype=np.float64) for key in self._landmarks}
+        sightings = self._sightings(pose, used)
+        nearest: list[int | None] = []  # the confirmed plane each sighting joins, from `first` on
+        first = 0
+        for i, sighting in enumerate(sightings):
+            if i - first == len(nearest):  # at the start, and after a plane joined the map
+                keys, first = list(known), i
+                rows = np.array([known[k] for k in keys]).reshape(-1, 4)
+                gate = self._gate(rows, pose, sightings[i:])
+                best = np.argmin(gate, axis=1) if gate.shape[1] else np.zeros(gate.shape[0], dtype=np.int64)
+                inside = gate[np.arange(gate.shape[0]), best] < s.gate_chi2 if gate.shape[1] else np.zeros(gate.shape[0], bool)
+                nearest = [keys[b] if ok else None for b, ok in zip(best.tolist(), inside.tolist())]
+            key = nearest[i - first]
+            if key is not None:
+                self._landmarks[key].add(sighting, s.retire_sample)
+                joined.append((key, sighting))
+                continue
+            promotion = self._join_tentative(sighting, pose, known)
+            if promotion is not None:
+                promoted.append(promotion)
+                known[promotion.landmark] = promotion.plane
+                nearest = nearest[: i - first + 1]  # the rest again, against the new map
+        self._tentative = [t for t in self._tentative if pose.index - t.last_step <= s.tentative_steps]
+        return StepAssociation(tuple(promoted), tuple(joined))
+
+    def _sightings(self, pose: PoseEstimate, observations: Sequence[WallObservation]) -> list[Sighting]:
+        """The observations as sightings: the plane each shows in the world, its image source
+        and the loudspeaker in the world, and how near a known higher-order image must come to
+        explain the echo."""
+        if not observations:
+            return []
+        wall_points = np.array([o.wall_point for o in observations])
+        covariances = np.array([o.covariance for o in observations])
+        virtual = np.array([o.virtual_source for o in observations])
+        spread = np.sqrt(np.diag(pose.covariance))  # GTSAM's tangent order
+        # the image source is twice as far out as the wall point, and as uncertain twice over;
+        # in the world it also moves with the pose's uncertainty, the heading's times its range
+        pose_spread = np.sqrt(np.sum(virtual * virtual, axis=1)) * spread[2] + np.hypot(spread[3], spread[4])
+        tolerance = np.maximum(
+            self.settings.explained_m, 6.0 * np.sqrt(np.trace(covariances, axis1=1, axis2=2)) + 3.0 * pose_spread
+        )
+        planes = world_planes(wall_points, pose.rotation, pose.translation)
+        world_virtual = virtual @ pose.rotation.T + pose.translation
+        source = pose.rotation @ self._source + pose.translation
+        return [
+            Sighting(pose.index, w, c, p, v, source, float(t))
+            for w, c, p, v, t in zip(wall_points, covariances, planes, world_virtual, tolerance)
+        ]
+
+    def _gate(self, rows: NDArray[np.float64], pose: PoseEstimate, sightings: Sequence[Sighting]) -> NDArray[np.float64]:
+        s = self.settings
+        return gate_distances(
+            rows, pose.rotation, pose.translation, pose.covariance,
+            np.array([x.wall_point for x in sightings]).reshape(-1, 3), np.array([x.covariance for x in sightings]).reshape(-1, 3, 3),
+            (s.floor_normal_sigma_rad, s.floor_offset_sigma_m), (s.landmark_normal_sigma_rad, s.landmark_offset_sigma_m),
+        )
+
+    def _join_tentative(self, sighting: Sighting, pose: PoseEstimate, known: Mapping[int, NDArray[np.float64]]) -> Promotion | None:
+        """File an echo no confirmed plane takes: nothing if known planes explain it, else with
+        the nearest tentative plane inside the gate, or as a new one. A Promotion if that
+        confirmed a plane."""
+        s = self.settings
+        confirmed = np.array(list(known.values())).reshape(-1, 4)
+        if self._explained(sighting, sighting.world_plane, confirmed, pose.translation):
+            return None
+        tentative_planes = np.array([t.plane for t in self._tentative]).reshape(-1, 4)
+        distances = self._gate(tentative_planes, pose, [sighting])[0]
+        if not (distances.size and distances.min() < s.gate_chi2):
+            self._tentative.append(_Tentative(sighting.world_plane, [sighting], pose.index))
+            return None
+        tentative = self._tentative[int(np.argmin(distances))]
+        tentative.sightings.append(sighting)
+        tentative.last_step = pose.index
+        if self._distinct_poses(tentative.sightings) < s.confirmations:
+            return None
+        # a phantom after all if most of its echoes are images of planes known since
+        explained = sum(self._explained(x, tentative.plane, confirmed, pose.translation, tentative) for x in tentative.sightings)
+        self._tentative.remove(tentative)
+        if explained >= s.retire_fraction * len(tentative.sightings):
+            return None
+        key = self._next
+        self._next += 1
+        landmark = self._landmarks[key] = _Landmark()
+        for x in tentative.sightings:
+            landmark.add(x, s.retire_sample)
+        return Promotion(key, tentative.plane, tuple(tentative.sightings))
+
+    def _explained(self, sighting: Sighting, plane, confirmed, position, exclude: _Tentative | None = None) -> bool:
+        """Whether known planes explain the echo, seen as `plane`, as a higher-order image:
+        second order with the tentative planes too, third order with the confirmed ones."""
+        tentative = np.array([t.plane for t in self._tentative if t is not exclude]).reshape(-1, 4)
+        return explained_by_map(sighting.virtual_source, sighting.source, sighting.tolerance_m, confirmed, tentative, position, plane)
+
+    def _distinct_poses(self, sightings: Sequence[Sighting]) -> int:
+        """How many sightings come from poses that differ from each other by the baseline (on
+        the backend's latest estimates of those poses)."""
+        s = self.settings
+        turn = np.deg2rad(s.min_baseline_deg)
+        kept: list[tuple[NDArray[np.float64], float]] = []
+        for x in sightings:
+            position, yaw = self._pose_of(x.pose_index)
+            if all(
+                np.linalg.norm(position - other) >= s.min_baseline_m
+                or abs((yaw - other_yaw + np.pi) % (2 * np.pi) - np.pi) >= turn
+                for other, other_yaw in kept
+            ):
+                kept.append((position, yaw))
+        return len(kept)
+
+    def retire(self, planes: Mapping[int, NDArray[np.float64]], position: NDArray[np.float64]) -> list[int]:
+        """The confirmed planes to drop now: those most of whose latest echoes are higher-order
+        images of the other confirmed planes (seen before those planes were known). Planes
+        behind a nearer one are looked at first and explain nothing. Their records go.
+
+        Parameters
+        ----------
+        planes : mapping
+            The backend's current estimate of every confirmed plane.
+        position : (3,) array
+            The robot's estimated position (world frame, m).
+
+        Returns
+        -------
+        list of int
+            The landmarks retired, for the backend to remove from its estimator.
+        """
+        s = self.settings
+        current = {key: np.asarray(planes[key], dtype=np.float64) for key in self._landmarks}
+        rows = np.array(list(current.values())).reshape(-1, 4)
+        behind = dict(zip(current, behind_nearer(rows, position)))
+        retired = []
+        for key in sorted(current, key=lambda k: not behind[k]):  # stable: behind ones first
+            others = np.array([p for k, p in current.items() if k != key]).reshape(-1, 4)
+            others = others[~behind_nearer(others, position, current[key])]
+            echoes = self._landmarks[key].echoes
+            if not echoes:
+                continue
+            virtual, source, tolerance = (np.array(column) for column in zip(*echoes))
+            explained = explained_as_image(virtual, source, others, tolerance, max_order=3)
+            if np.count_nonzero(explained) >= s.retire_fraction * len(echoes):
+                del self._landmarks[key], current[key]
+                retired.append(key)
+        return retired
+
+    def accepted(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The map points: every sighting that joined a plane still confirmed, as (pose index
+        (P,), wall point in the robot frame (P, 3)), in order of the poses."""
+        if not self._landmarks:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        index = np.concatenate([np.frombuffer(m.pose_index, dtype=np.int64) for m in self._landmarks.values()])
+        points = np.concatenate([np.frombuffer(m.wall_points, dtype=np.float64) for m in self._landmarks.values()]).reshape(-1, 3)
+        order = np.argsort(index, kind="stable")
+        return index[order], points[order]

@@ -3,33 +3,53 @@ point placed with the pose the odometry integrates to; nothing is ever corrected
 
 from __future__ import annotations
 
+from array import array
+
 import numpy as np
 from numpy.typing import NDArray
 
 from frontend.observe import WallObservation
+from slam.geometry import PlanarMotion
 
 
 class DeadReckoningBackend:
+    """Odometry integrated, every observation kept as a map point.
+
+    Parameters
+    ----------
+    start : (x, y, z, heading)
+        The start pose (m, rad), known.
+    """
+
     name = "dead_reckoning"
 
     def __init__(self, start: tuple[float, float, float, float]):
-        self._poses = [np.array(start, dtype=np.float64)]
-        self.accepted: list[tuple[int, NDArray[np.float64]]] = []
+        self._poses = array("d", start)
+        self._pose_index = array("q")
+        self._wall_points = array("d")
 
-    def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None:
+    def update(self, odometry: PlanarMotion | None, observations: list[WallObservation]) -> None:
+        """One step: the odometry of the move since the last step (None at the first), then
+        the observations made at the new pose, every one of them a map point."""
         if odometry is not None:
-            forward, turn = odometry
-            x, y, z, heading = self._poses[-1]
-            heading += turn
-            self._poses.append(np.array([x + forward * np.cos(heading), y + forward * np.sin(heading), z, heading]))
-        step = len(self._poses) - 1
-        self.accepted.extend((step, observation.wall_point) for observation in observations)
+            x, y, z, heading = self._poses[-4:]
+            self._poses.extend((*odometry.applied_to(x, y, heading)[:2], z, heading + odometry.dheading_rad))
+        step = len(self._poses) // 4 - 1
+        for observation in observations:
+            self._pose_index.append(step)
+            self._wall_points.extend(observation.wall_point)
+
+    @property
+    def accepted(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """Every observation: (pose index (P,), wall point in the robot frame (P, 3))."""
+        return np.frombuffer(self._pose_index, dtype=np.int64).copy(), np.frombuffer(self._wall_points).reshape(-1, 3).copy()
 
     def poses(self) -> NDArray[np.float64]:
-        return np.array(self._poses)
+        """Every pose the odometry integrated to, (K, 4): x, y, z, heading."""
+        return np.frombuffer(self._poses).reshape(-1, 4).copy()
 
     def current_pose(self) -> NDArray[np.float64]:
-        return self._poses[-1].copy()
+        return np.array(self._poses[-4:])
 
     def walls(self) -> NDArray[np.float64]:
         """Dead reckoning keeps points, not planes."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
@@ -17,16 +19,44 @@ def planar_pose(x: float, y: float, z: float, heading: float) -> gtsam.Pose3:
     return gtsam.Pose3(gtsam.Rot3.Yaw(heading), np.array([x, y, z]))
 
 
+@dataclass(frozen=True)
+class PlanarMotion:
+    """One step of planar odometry: the new pose in the old pose's frame, (dx, dy) in metres
+    and the heading change in radians. A turn-then-drive move is `turn_then_drive`; recorded
+    paths may move sideways and turn mid-step, and every backend takes the general form."""
+
+    dx_m: float
+    dy_m: float
+    dheading_rad: float
+
+    @classmethod
+    def turn_then_drive(cls, forward_m: float, turn_rad: float) -> PlanarMotion:
+        """Turn in place by `turn_rad`, then drive `forward_m` along the new heading."""
+        return cls(forward_m * np.cos(turn_rad), forward_m * np.sin(turn_rad), turn_rad)
+
+    @property
+    def distance_m(self) -> float:
+        return float(np.hypot(self.dx_m, self.dy_m))
+
+    def pose3(self) -> gtsam.Pose3:
+        return gtsam.Pose3(gtsam.Rot3.Yaw(self.dheading_rad), np.array([self.dx_m, self.dy_m, 0.0]))
+
+    def applied_to(self, x: float, y: float, heading: float) -> tuple[float, float, float]:
+        """The planar pose (x, y, heading) this motion leads to from (x, y, heading)."""
+        c, s = np.cos(heading), np.sin(heading)
+        return x + c * self.dx_m - s * self.dy_m, y + s * self.dx_m + c * self.dy_m, heading + self.dheading_rad
+
+
 def relative_motion(forward_m: float, turn_rad: float) -> gtsam.Pose3:
     """Turn in place by `turn_rad`, then drive `forward_m` along the new heading."""
-    return gtsam.Pose3(gtsam.Rot3.Yaw(turn_rad), np.array([forward_m * np.cos(turn_rad), forward_m * np.sin(turn_rad), 0.0]))
+    return PlanarMotion.turn_then_drive(forward_m, turn_rad).pose3()
 
 
-def odometry_sigmas(forward_m: float, translation_fraction: float, heading_deg_per_m: float) -> NDArray[np.float64]:
+def odometry_sigmas(motion: PlanarMotion, translation_fraction: float, heading_deg_per_m: float) -> NDArray[np.float64]:
     """Pose3 tangent sigmas [roll, pitch, yaw, x, y, z] of one move under `--odometry-noise T,R`:
     distance error T |d|, heading error R |d| degrees (half of which turns the direction of
-    travel, hence a lateral error |d| R / 2)."""
-    distance = abs(forward_m)
+    travel, hence a lateral error |d| R / 2), |d| the distance moved."""
+    distance = motion.distance_m
     yaw = max(np.deg2rad(heading_deg_per_m) * distance, MIN_ROTATION_SIGMA_RAD)
     along = max(translation_fraction * distance, MIN_TRANSLATION_SIGMA_M)
     lateral = max(distance * np.deg2rad(heading_deg_per_m) * distance / 2.0, MIN_TRANSLATION_SIGMA_M)

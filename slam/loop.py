@@ -1,22 +1,26 @@
 """The online loop: measure, observe, update every backend, plan, move.
 
 `slam` talks to the world through the `World` protocol only, so the same loop runs in the
-simulator, on a recorded dataset, or on a robot.
+simulator, on a recorded dataset, or on a robot. The ears (`frontend.observe_recording`) turn
+each recording into wall observations; the loop hands them the first backend's map, seen from
+its current pose, as the echoes to listen for.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from frontend import deconvolve, observe_walls
+from frontend import observe_recording
 from frontend.array import ArrayGeometry
-from frontend.observe import RESPONSE_SAMPLES, WallObservation
+from frontend.settings import FrontendSettings
+from slam.backends import Backend
+from slam.geometry import PlanarMotion
 from slam.planner import PlannerSettings, plan
 
 
@@ -25,40 +29,28 @@ class World(Protocol):
 
     def measure(self) -> NDArray[np.float64]:
         """One steady-state period of the four microphones' recordings, (4, N)."""
-
-    def move(self, forward_m: float, turn_rad: float) -> tuple[float, float]:
-        """Turn, then drive; returns what the odometry reports, (forward_m, turn_rad)."""
-
-
-class Backend(Protocol):
-    name: str
-
-    @property
-    def accepted(self) -> list[tuple[int, NDArray[np.float64]]]:
-        """Every observation the backend put on its map: (pose index, wall point, robot frame)."""
         ...
 
-    def update(self, odometry: tuple[float, float] | None, observations: list[WallObservation]) -> None: ...
-
-    def poses(self) -> NDArray[np.float64]: ...
-
-    def current_pose(self) -> NDArray[np.float64]: ...
-
-    def walls(self) -> NDArray[np.float64]: ...
+    def move(self, forward_m: float, turn_rad: float) -> PlanarMotion:
+        """Turn, then drive; returns what the odometry reports."""
+        ...
 
 
-@dataclass
+STAGES = ("simulate", "frontend", "backend", "planner", "step")
+
+
+@dataclass(frozen=True)
 class StepTimings:
-    """Per-stage wall-clock times of every step (ms)."""
+    """Per-stage wall-clock times of every step (ms), arrays of one value a step."""
 
-    frontend: list[float] = field(default_factory=list)
-    backend: list[float] = field(default_factory=list)
-    planner: list[float] = field(default_factory=list)
-    simulate: list[float] = field(default_factory=list)
-    step: list[float] = field(default_factory=list)
+    simulate: NDArray[np.float64]
+    frontend: NDArray[np.float64]
+    backend: NDArray[np.float64]
+    planner: NDArray[np.float64]
+    step: NDArray[np.float64]
 
 
-def _expected_planes(backend: Backend) -> NDArray[np.float64] | None:
+def expected_planes(backend: Backend) -> NDArray[np.float64] | None:
     """The backend's walls seen from its current pose (robot frame), for the ears to listen for."""
     walls = backend.walls()
     if walls.shape[0] == 0:
@@ -78,47 +70,62 @@ def run_online(
     *,
     array: ArrayGeometry,
     excitation: NDArray[np.float64] | None,
-    frontend_method: str = "default",
+    frontend: FrontendSettings | None = None,
     planner: PlannerSettings | None = None,
     progress: Callable[[int], None] | None = None,
-) -> tuple[list[list[WallObservation]], StepTimings]:
-    """Run `steps` steps; the first backend's map steers the planner."""
+) -> StepTimings:
+    """Run `steps` measure-and-move steps; the first backend's map steers the planner.
+
+    Parameters
+    ----------
+    world : World
+        The simulated room, a replayed dataset, or a robot.
+    backends : sequence of Backend
+        Every estimator to update; the first one steers and tells the ears what to expect.
+    steps : int
+        How many measurements.
+    array : ArrayGeometry
+        The robot's array, sample rate and speed of sound.
+    excitation : (N,) array or None
+        The played period (None: the recordings are the RIRs).
+    frontend, planner : settings of the ears and of the planner.
+    progress : callable, optional
+        Called with the step index after every step.
+
+    Returns
+    -------
+    StepTimings
+    """
+    frontend = frontend or FrontendSettings()
     settings = planner or PlannerSettings()
-    timings = StepTimings()
-    observations_per_step = []
-    odometry = None
+    times: dict[str, list[float]] = {stage: [] for stage in STAGES}
+    odometry: PlanarMotion | None = None
     command: tuple[float, float] | None = None
     for step in range(steps):
         began = time.perf_counter()
         recording = world.measure()
         measured = time.perf_counter()
-        if excitation is None:
-            rirs = recording
-        else:
-            rirs = deconvolve(recording, excitation, rir_samples=min(RESPONSE_SAMPLES, excitation.size))
-        expected = _expected_planes(backends[0]) if frontend_method == "default" else None
-        observations = observe_walls(
-            rirs, array.fs, array=array, c=array.c, method=frontend_method, expected_planes=expected
+        observations = observe_recording(
+            recording, excitation, array=array, settings=frontend, expected_planes=expected_planes(backends[0])
         )
         observed = time.perf_counter()
         for backend in backends:
             backend.update(odometry, observations)
         updated = time.perf_counter()
         # a move the odometry says fell well short ran into something the map does not hold
-        blocked = command is not None and odometry is not None and command[0] > 0 and odometry[0] < 0.5 * command[0]
+        blocked = command is not None and odometry is not None and command[0] > 0 and odometry.distance_m < 0.5 * command[0]
         command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked)
         planned = time.perf_counter()
         odometry = world.move(*command)
         moved = time.perf_counter()
-        observations_per_step.append(observations)
-        timings.simulate.append(1e3 * ((measured - began) + (moved - planned)))
-        timings.frontend.append(1e3 * (observed - measured))
-        timings.backend.append(1e3 * (updated - observed))
-        timings.planner.append(1e3 * (planned - updated))
-        timings.step.append(1e3 * (moved - began))
+        times["simulate"].append(1e3 * ((measured - began) + (moved - planned)))
+        times["frontend"].append(1e3 * (observed - measured))
+        times["backend"].append(1e3 * (updated - observed))
+        times["planner"].append(1e3 * (planned - updated))
+        times["step"].append(1e3 * (moved - began))
         if progress is not None:
             progress(step)
     # the last move's odometry is applied so every backend ends at the robot's final pose
     for backend in backends:
         backend.update(odometry, [])
-    return observations_per_step, timings
+    return StepTimings(**{stage: np.array(values) for stage, values in times.items()})

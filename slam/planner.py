@@ -13,23 +13,33 @@ so: a bump into something unmapped) it turns left on the spot.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from frontend.settings import check_bounds, setting
+
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    right_distance_m: float = 1.5
-    gain: float = 0.1
-    max_step_m: float = 0.3
-    turn_distance_m: float = 1.5
-    clearance_m: float = 0.5
-    creep_m: float = 0.1
+    """The right-wall follow (thesis 3.3; the text's values by default)."""
+
+    SECTION: ClassVar[str] = "planner"
+
+    right_distance_m: float = setting(1.5, "distance kept from the wall on the right (m)", above=0.0)
+    gain: float = setting(0.1, "proportional gain Kp on the distance error", low=0.0)
+    max_step_m: float = setting(0.3, "longest move per step (m)", above=0.0)
+    turn_distance_m: float = setting(1.5, "turn left when the wall ahead is nearer than this (m)", above=0.0)
+    clearance_m: float = setting(0.5, "never command a move within this distance of a mapped wall (m)", low=0.0)
+    creep_m: float = setting(0.1, "move per step while no wall is known (m)", above=0.0)
     #: A wall further to the right than this is not followed: the robot keeps its heading
     #: until a wall ahead turns it (thesis 3.3.1: "keep the robot moving in its current
     #: direction"); steering at a far wall would turn it round on the spot.
-    right_search_m: float = 3.0
+    right_search_m: float = setting(3.0, "a wall further to the right than this (m) is not followed", above=0.0)
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
 
 THESIS_TEXT = PlannerSettings()

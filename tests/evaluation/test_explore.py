@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from evaluation.cli import main
-from evaluation.explore import Scenario, explore, run_exploration
+from evaluation.explore import explore, run_exploration
+from evaluation.settings import Scenario, Settings
 
 BACKEND_KEYS = {"map_rms_m", "reflector_points", "ate_rmse_m", "wall_offset_rmse_m", "wall_angle_rmse_deg",
                 "walls_found", "false_walls", "walls"}
@@ -18,7 +19,7 @@ BACKEND_KEYS = {"map_rms_m", "reflector_points", "ate_rmse_m", "wall_offset_rmse
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "small"
     scenario = Scenario(room=(6.0, 5.0, 3.0), start=(1.5, 1.5, 1.2), steps=40, odometry_noise=(0.02, 2.0), seed=3)
-    return out, explore(scenario, out)
+    return out, explore(Settings(scenario), out).report()
 
 
 def test_report_has_every_key_of_the_schema(small_run):
@@ -70,8 +71,8 @@ def test_ate_agrees_with_evo_on_the_written_tum_files(small_run, backend):
 
 def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
     scenario = Scenario(room=(6.0, 5.0, 3.0), start=(1.5, 1.5, 1.2), steps=8, odometry_noise=(0.02, 2.0), snr_db=30.0, seed=5)
-    first = explore(scenario, tmp_path / "a")
-    second = explore(scenario, tmp_path / "b")
+    first = explore(Settings(scenario), tmp_path / "a").report()
+    second = explore(Settings(scenario), tmp_path / "b").report()
     for report in (first, second):
         report.pop("timing_ms"), report.pop("wall_time_s")
     assert first == second
@@ -86,7 +87,7 @@ def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
         (["--room", "5,5,3"], "--start defaults to"),
         (["--room", "a,b"], "comma-separated"),
         (["--steps", "0"], "--steps"),
-        (["--snr-db", "nan"], "SNR"),
+        (["--snr-db", "nan"], "--snr-db (scenario.snr_db) must be a finite number"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_status_2(tmp_path, arguments, message):
@@ -102,9 +103,9 @@ def test_bad_input_is_one_line_and_exit_status_2(tmp_path, arguments, message):
     assert not list(tmp_path.glob(".acoustic-slam-*"))
 
 
-def test_unbuilt_commands_say_so(capsys):
-    assert main(["sweep"]) == 0
-    assert "not built yet" in capsys.readouterr().out
+def test_unbuilt_commands_say_so_and_fail(capsys):
+    assert main(["sweep"]) != 0
+    assert "not built yet" in capsys.readouterr().err
 
 
 def test_a_wall_the_robot_starts_near_is_mapped_before_it_gets_there():
@@ -114,7 +115,7 @@ def test_a_wall_the_robot_starts_near_is_mapped_before_it_gets_there():
     explained."""
     scenario = Scenario(room=(3.5, 6.55, 5.22), start=(1.02, 2.35, 1.76), heading_deg=-140.27, steps=60,
                         odometry_noise=(0.05, 5.0), mls_order=13, backend="factor-graph", seed=8)
-    report, _ = run_exploration(scenario)
+    report = run_exploration(Settings(scenario)).report()
     assert report["planner"]["collisions"] == 0
     assert report["planner"]["min_clearance_m"] >= 0.5 - 1e-9
 
@@ -123,6 +124,6 @@ def test_a_robot_that_hears_nothing_turns_away_from_what_it_bumps_into():
     """At 0 dB no echo is heard and no wall is mapped: the robot creeps, and a move the
     odometry says fell short makes it turn instead of pushing into the wall step after step."""
     scenario = Scenario(room=(5.0, 4.0, 3.0), start=(2.0, 2.0, 1.5), steps=150, snr_db=0.0, backend="factor-graph", seed=1)
-    report, _ = run_exploration(scenario)
+    report = run_exploration(Settings(scenario)).report()
     assert report["backends"]["factor_graph"]["walls_found"] == 0
     assert report["planner"]["collisions"] <= 10  # 122 before

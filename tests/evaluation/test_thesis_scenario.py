@@ -4,19 +4,18 @@ Accuracy only; speed is for the benchmarks."""
 
 import pytest
 
-from evaluation.explore import Scenario, run_exploration
+from evaluation.explore import run_exploration
+from evaluation.settings import Scenario, Settings
 
 
 @pytest.fixture(scope="module")
 def default_run():
-    report, _ = run_exploration(Scenario())
-    return report
+    return run_exploration(Settings()).report()
 
 
 @pytest.fixture(scope="module")
 def noisy_run():
-    report, _ = run_exploration(Scenario(odometry_noise=(0.02, 2.0), snr_db=20.0, seed=1))
-    return report
+    return run_exploration(Settings(Scenario(odometry_noise=(0.02, 2.0), snr_db=20.0, seed=1))).report()
 
 
 def test_default_exploration_maps_the_thesis_room(default_run):

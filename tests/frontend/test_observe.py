@@ -10,7 +10,7 @@ from frontend import observe_walls
 from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from frontend.grouping import group_consistent
-from frontend.observe import DEFAULT_MAX_PATH_M
+from frontend.settings import FrontendSettings
 from frontend.peaks import RELATIVE_FLOOR
 from frontend.mls import deconvolve
 from sim import Pose, ShoeboxRoom, record, room_response, transducers
@@ -116,7 +116,7 @@ def assert_first_order_walls_observed_exactly(seed):
                           - transducers(Pose(0, 0, 0, 0)).microphones[None], axis=2).max(axis=1)
     walls_of_first = np.argmax(response.images.reflections[response.images.orders == 1], axis=1)
     for wall, longest in zip(walls_of_first, path):
-        if longest > DEFAULT_MAX_PATH_M - 0.1:
+        if longest > FrontendSettings().max_path_m - 0.1:
             continue
         errors = [(angle, offset) for w, angle, offset in (match(o, normals, offsets) for o in observations)
                   if w == wall and angle < 1.0 and abs(offset) < 0.01]
@@ -192,7 +192,7 @@ def test_speed_of_sound_is_measured_from_the_direct_sound():
 
     walls, worst = walls_and_worst_error()
     assert walls < 6 or worst > 0.02
-    walls, worst = walls_and_worst_error(estimate_c=True)
+    walls, worst = walls_and_worst_error(settings=FrontendSettings(estimate_speed_of_sound=True))
     assert walls == 6 and worst < 1e-3
 
 

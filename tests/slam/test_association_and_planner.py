@@ -9,9 +9,10 @@ from frontend.array import DEFAULT_ARRAY
 from evaluation.scoring import perimeter_coverage
 from evaluation.simulated_world import SimulatedWorld
 from sim import OdometryNoise, Pose, ShoeboxRoom
-from slam.association import STATE_SIGMAS, explained_as_image, gate_distances, mirror
+from slam.gating import LANDMARK_SIGMAS, gate_distances
+from slam.phantoms import explained_as_image, mirror
 from slam.factor_graph import FactorGraphBackend
-from slam.geometry import plane_covariance, plane_from_wall_point
+from slam.geometry import PlanarMotion, plane_covariance, plane_from_wall_point
 from slam.loop import run_online
 from slam.planner import plan
 
@@ -74,7 +75,7 @@ def test_the_gate_agrees_with_gtsams_plane_error_to_first_order():
         flip = np.diag([-1.0, -1.0, 1.0])  # into errorVector's convention (tests/slam/test_geometry.py)
         total = (
             flip @ plane_covariance(wall_point, point_covariance) @ flip + jacobian @ pose_covariance @ jacobian.T
-            + np.diag(STATE_SIGMAS**2)
+            + np.diag(np.array([LANDMARK_SIGMAS[0], LANDMARK_SIGMAS[0], LANDMARK_SIGMAS[1]]) ** 2)
         )
         reference = error @ np.linalg.solve(total, error)
         assert ours == pytest.approx(reference, rel=0.05, abs=0.05)
@@ -82,7 +83,7 @@ def test_the_gate_agrees_with_gtsams_plane_error_to_first_order():
 
 def test_the_predicted_wall_point_moves_with_the_pose_as_its_jacobian_says():
     """Against GTSAM's retraction of the pose (numerically), the Jacobian the gate uses."""
-    from slam.association import gate_distances as _unused  # noqa: F401 (the module under test)
+    from slam.gating import gate_distances as _unused  # noqa: F401 (the module under test)
 
     pose = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 1.1), np.array([1.0, 2.0, 0.5]))
     world = gtsam.OrientedPlane3(gtsam.Unit3(np.array([0.3, -0.9, 0.3])), 4.0)
@@ -170,7 +171,7 @@ def test_image_search_agrees_with_every_chain_of_distinct_planes_enumerated():
 
 def test_the_maps_explanation_is_the_two_searches_it_stands_for():
     """explained_by_map (one compiled call) against behind_nearer and explained_as_image."""
-    from slam.association import behind_nearer, explained_by_map
+    from slam.phantoms import behind_nearer, explained_by_map
 
     rng = np.random.default_rng(9)
     box = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [-1.0, 0, 0, 6.0], [0, -1.0, 0, 5.0], [0, 0, 1.0, 0], [0, 0, -1.0, 3.0]])
@@ -265,7 +266,7 @@ def test_two_equidistant_walls_become_two_landmarks():
     step = 0.2
     for k in range(8):
         pose = Pose(1.5 + k * step / np.sqrt(2), 1.5 + k * step / np.sqrt(2), 5.0, heading)
-        backend.update(None if k == 0 else (step, 0.0), [_observation(west, pose), _observation(south, pose)])
+        backend.update(None if k == 0 else PlanarMotion(step, 0.0, 0.0), [_observation(west, pose), _observation(south, pose)])
     walls = backend.walls()
     assert walls.shape[0] == 2
     for truth in (west, south):
@@ -282,53 +283,30 @@ def test_a_plane_that_turns_as_the_robot_moves_is_never_confirmed():
         pose = Pose(1.5 + 0.2 * k, 1.5, 5.0, 0.0)
         angle = np.deg2rad(20.0 + 8.0 * k)  # the phantom's normal turns 8 degrees a step
         phantom = np.array([np.cos(angle), np.sin(angle), 0.0, -(np.cos(angle) * pose.x + np.sin(angle) * pose.y) + 3.0 + 0.3 * k])
-        backend.update(None if k == 0 else (0.2, 0.0), [_observation(south, pose), _observation(phantom, pose)])
+        backend.update(None if k == 0 else PlanarMotion(0.2, 0.0, 0.0), [_observation(south, pose), _observation(phantom, pose)])
     walls = backend.walls()
     assert walls.shape[0] == 1
     np.testing.assert_allclose(walls[0], south, atol=1e-6)
 
 
-def test_the_ekf_gate_is_the_innovation_of_its_measurement_model():
-    """All walls at once against filterpy's pieces one wall at a time: the innovation z - h(x)
-    and S = H P H^T + R from the backend's own h and Jacobian."""
-    from slam.ekf import EkfBackend, _wrap
-
-    backend = EkfBackend((1.5, 1.5, 5.0, 0.3))
-    rng = np.random.default_rng(3)
-    for alpha, d in [(0.1, 0.2), (1.7, -4.0), (-2.9, 9.5)]:
-        backend._augment(np.array([alpha, d]), np.diag([1e-4, 1e-3]))
-    a = rng.normal(size=(9, 9))
-    backend._filter.P = a @ a.T * 1e-3
-    z, r = np.array([2.5, 3.0]), np.diag([2e-4, 5e-4])
-    expected = []
-    for wall in range(3):
-        hx, jacobian = backend._h(wall)
-        innovation = z[:, None] - hx(backend._filter.x)
-        innovation[0, 0] = _wrap(innovation[0, 0])
-        h = jacobian(backend._filter.x)
-        expected.append((innovation.T @ np.linalg.solve(h @ backend._filter.P @ h.T + r, innovation)).item())
-    np.testing.assert_allclose(backend._mahalanobis2(z, r), expected, rtol=1e-10)
-
-
 def test_the_ekf_measurement_jacobian_against_central_differences():
-    from frontend.observe import WallObservation
-    from slam.ekf import MEASUREMENT_FLOOR, measurement
+    from slam.ekf import measurement
+
+    floor = np.array([1e-3, 2e-3])
 
     rng = np.random.default_rng(6)
     for point in ([2.0, -1.0, 0.5], [-0.3, 4.0, 0.0], [-3.0, -0.2, -1.0]):
         point = np.array(point)
         a = rng.normal(size=(3, 3)) * 1e-2
         covariance = a @ a.T
-        normal = -point / np.linalg.norm(point)
-        observation = WallObservation(normal, float(np.linalg.norm(point)), covariance, 2 * point, np.zeros(4))
-        z, carried = measurement(observation)
+        z, carried = measurement(point, covariance, floor)
 
         def z_of(p):
             return np.array([np.arctan2(-p[1], -p[0]), np.hypot(p[0], p[1])])
 
         jacobian = np.column_stack([(z_of(point + e * 1e-6) - z_of(point - e * 1e-6)) / 2e-6 for e in np.eye(3)])
         np.testing.assert_allclose(z, z_of(point))
-        np.testing.assert_allclose(carried, jacobian @ covariance @ jacobian.T + np.diag(MEASUREMENT_FLOOR**2), rtol=1e-6)
+        np.testing.assert_allclose(carried, jacobian @ covariance @ jacobian.T + np.diag(floor**2), rtol=1e-6)
 
 
 def test_the_ekf_confirms_a_wall_behind_an_unconfirmed_one():
@@ -342,7 +320,7 @@ def test_the_ekf_confirms_a_wall_behind_an_unconfirmed_one():
     seen = {0: [west, west, south], 1: [west, south], 2: [south]}
     for k in range(3):
         pose = Pose(1.5 + 0.2 * k, 1.5, 5.0, 0.0)
-        backend.update(None if k == 0 else (0.2, 0.0), [_observation(plane, pose) for plane in seen[k]])
+        backend.update(None if k == 0 else PlanarMotion(0.2, 0.0, 0.0), [_observation(plane, pose) for plane in seen[k]])
     walls = backend.walls()
     assert walls.shape[0] == 1
     np.testing.assert_allclose(walls[0], south, atol=1e-6)
@@ -375,9 +353,44 @@ def test_a_phantom_confirmed_before_its_walls_is_taken_out(backend_name):
     for k in range(31):
         pose = Pose(1.5, 1.0 + 0.2 * k, 1.2, np.pi / 2)
         seen = [_parallel_phantom(pose)] + ([_observation(WEST, pose), _observation(EAST, pose)] if k >= 4 else [])
-        backend.update(None if k == 0 else (0.2, 0.0), seen)
+        backend.update(None if k == 0 else PlanarMotion(0.2, 0.0, 0.0), seen)
     walls = backend.walls()
     assert walls.shape[0] == 2
     for truth in (WEST, EAST):
         np.testing.assert_allclose(walls[np.argmax(walls[:, :3] @ truth[:3])], truth, atol=1e-5)
-    assert all(abs(point[0]) < 2.0 for _, point in backend.accepted)  # no map point 6 m away
+    assert np.all(np.abs(backend.accepted[1][:, 0]) < 2.0)  # no map point 6 m away
+
+
+def test_both_backends_file_the_same_observations_the_same_way():
+    """One association policy: fed the same exact sightings of four walls with perfect
+    odometry, the factor graph and the EKF confirm the same walls at the same step and take
+    the same observations as map points; only their estimators differ."""
+    from slam.ekf import EkfBackend
+
+    walls = [np.array([1.0, 0, 0, 0]), np.array([0, 1.0, 0, 0]), np.array([-1.0, 0, 0, 6.0]), np.array([0, -1.0, 0, 5.0])]
+    start = (1.5, 1.5, 1.2, 0.3)
+    graph, ekf = FactorGraphBackend(start), EkfBackend(start)
+    confirmed = {"graph": [], "ekf": []}
+    for k in range(12):
+        pose = Pose(1.5 + 0.2 * k * np.cos(0.3), 1.5 + 0.2 * k * np.sin(0.3), 1.2, 0.3)
+        seen = [_observation(w, pose) for w in walls[: 2 + k % 3]]
+        for backend, name in ((graph, "graph"), (ekf, "ekf")):
+            backend.update(None if k == 0 else PlanarMotion(0.2, 0.0, 0.0), seen)
+            confirmed[name].append(backend.walls().shape[0])
+    assert confirmed["graph"] == confirmed["ekf"] and confirmed["graph"][-1] == 4
+    for a, b in zip(graph.accepted, ekf.accepted):
+        np.testing.assert_array_equal(a, b)
+    for plane in walls:
+        for estimated in (graph.walls(), ekf.walls()):
+            np.testing.assert_allclose(estimated[np.argmax(estimated[:, :3] @ plane[:3])], plane, atol=1e-5)
+
+
+def test_world_planes_agree_with_gtsams_plane_transform():
+    from slam.association import world_planes
+
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        pose = gtsam.Pose3(gtsam.Rot3.RzRyRx(*rng.uniform(-1, 1, 3)), rng.uniform(-3, 3, 3))
+        wall_point = rng.normal(size=3) * 3
+        expected = plane_from_wall_point(wall_point).transform(pose.inverse()).planeCoefficients()
+        np.testing.assert_allclose(world_planes(wall_point, pose.rotation().matrix(), pose.translation())[0], expected, atol=1e-12)

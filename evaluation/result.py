@@ -1,0 +1,73 @@
+"""The result of a run: one frozen object with its statistics, arrays and trajectories.
+
+`report()` is its serialisation, the report.json of DESIGN.md (schema 1). The model is evo's
+`main_ape.ape(...) -> Result`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from evaluation.scoring import BackendScores, timing_summary
+from evaluation.settings import Settings, to_dict
+from slam.loop import StepTimings
+
+REPORT_SCHEMA = 1
+
+
+@dataclass(frozen=True)
+class BackendRun:
+    """What one backend estimated, and its scores."""
+
+    name: str
+    poses: NDArray[np.float64]  # (K, 4): x, y, z, heading, one per measurement
+    pose_index: NDArray[np.int64]  # (P,): the pose each map point was seen from
+    wall_points: NDArray[np.float64]  # (P, 3): map points, robot frame
+    walls: NDArray[np.float64]  # (W, 4): estimated planes, world frame
+    scores: BackendScores
+
+
+@dataclass(frozen=True)
+class PlannerScores:
+    """How the robot drove, along its true path (None where there is no room to measure)."""
+
+    min_clearance_m: float | None
+    collisions: int | None
+    perimeter_coverage: float | None
+
+
+@dataclass(frozen=True)
+class ExplorationResult:
+    """One run: its settings, the truth, every backend's estimates and scores, its timings."""
+
+    settings: Settings
+    truth: NDArray[np.float64]  # (K, 4): true poses
+    room: NDArray[np.float64]  # (3,): the shoebox's dimensions (m)
+    true_planes: NDArray[np.float64]  # (6, 4)
+    backends: tuple[BackendRun, ...]
+    planner: PlannerScores
+    timings: StepTimings
+    wall_time_s: float
+
+    @property
+    def steps(self) -> int:
+        return int(self.truth.shape[0] - 1)
+
+    def report(self) -> dict[str, Any]:
+        """report.json: DESIGN.md's schema 1, plus `settings` (the whole resolved tree) and
+        `wall_time_s`."""
+        settings = to_dict(self.settings)
+        return {
+            "schema": REPORT_SCHEMA,
+            "scenario": settings["scenario"],
+            "steps": self.steps,
+            "backends": {run.name: asdict(run.scores) for run in self.backends},
+            "planner": asdict(self.planner),
+            "timing_ms": timing_summary(asdict(self.timings)),
+            "wall_time_s": self.wall_time_s,
+            "settings": settings,
+        }
