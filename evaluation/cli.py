@@ -92,6 +92,7 @@ def _metavar(name: str, kind: Any) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of every sub-command; its scenario flags come from the settings tree."""
     parser = _Parser(prog="acoustic-slam", description="A robot that maps a room by listening to its own echoes.")
     parser.add_argument("--version", action="version", version=f"acoustic-slam {_version()}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
@@ -174,6 +175,8 @@ def _on_sigterm(number: int, frame: object) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line `argv`; returns the exit status (2 for bad input, 130/143 when
+    interrupted)."""
     args = build_parser().parse_args(argv)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _on_sigterm)

@@ -107,4 +107,5 @@ def write_results(directory: Path, result: ExplorationResult) -> None:
 
 
 def default_out_dir() -> Path:
+    """runs/<timestamp>, where a run goes when no --out is given."""
     return Path("runs") / time.strftime("%Y%m%d-%H%M%S")

@@ -55,6 +55,7 @@ class ExplorationResult:
 
     @property
     def steps(self) -> int:
+        """How many moves the run made (poses less one)."""
         return int(self.truth.shape[0] - 1)
 
     def report(self) -> dict[str, Any]:

@@ -28,6 +28,7 @@ def place_points(pose_index: NDArray[np.int64], wall_points: NDArray[np.float64]
 
 
 def distance_to_nearest_plane(points: NDArray[np.float64], planes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Each point's distance (m) to the nearest of the planes (rows nx, ny, nz, d, n unit)."""
     return np.min(np.abs(points @ planes[:, :3].T + planes[:, 3]), axis=1)
 
 

@@ -49,6 +49,7 @@ class BackendSelection(enum.Enum):
     DEAD_RECKONING = "dead-reckoning"
 
     def kinds(self) -> tuple[BackendKind, ...]:
+        """The backends this selection runs, the one that steers first."""
         return tuple(BackendKind) if self is BackendSelection.ALL else (BackendKind(self.value),)
 
 

@@ -41,9 +41,12 @@ class SimulatedWorld:
 
     @property
     def pose(self) -> Pose:
+        """The robot's true pose now."""
         return self.truth[-1]
 
     def measure(self) -> NDArray[np.float64]:
+        """What the four microphones record at the true pose: one period of the excitation
+        through the room (the RIRs themselves for the ideal excitation), (4, N)."""
         body = transducers(self.pose, self.array)
         length = None if self._excitation is None else self._excitation.size
         response = room_response(

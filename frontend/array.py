@@ -82,6 +82,7 @@ class ArrayGeometry:
 
     @property
     def n_microphones(self) -> int:
+        """How many microphones the array has."""
         return int(self.microphones.shape[0])
 
     @property

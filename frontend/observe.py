@@ -69,6 +69,7 @@ class WallObservation:
 
     @property
     def wall_point(self) -> NDArray[np.float64]:
+        """The point of the wall nearest the robot frame's origin, -d n (m)."""
         return -self.offset_m * self.normal
 
 

@@ -49,6 +49,8 @@ HIDDEN_FRACTION = 1e-4
 
 
 class PeakMethod(enum.Enum):
+    """How a peak is timed: the maximum sample, the thesis's parabola, or this project's pulse fit."""
+
     BASELINE = "baseline"
     QUADRATIC = "quadratic"
     DEFAULT = "default"

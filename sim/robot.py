@@ -26,6 +26,7 @@ class Pose:
 
     @property
     def position(self) -> NDArray[np.float64]:
+        """(x, y, z) of the robot frame's origin in the world (m)."""
         return np.array([self.x, self.y, self.z])
 
     @property

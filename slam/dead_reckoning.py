@@ -49,6 +49,7 @@ class DeadReckoningBackend:
         return np.frombuffer(self._poses).reshape(-1, 4).copy()
 
     def current_pose(self) -> NDArray[np.float64]:
+        """The current pose estimate (x, y, z, heading)."""
         return np.array(self._poses[-4:])
 
     def walls(self) -> NDArray[np.float64]:

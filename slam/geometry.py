@@ -16,6 +16,7 @@ PLANAR_SIGMA = 1e-6
 
 
 def planar_pose(x: float, y: float, z: float, heading: float) -> gtsam.Pose3:
+    """The Pose3 of a planar pose: position (m) and heading about +z (rad)."""
     return gtsam.Pose3(gtsam.Rot3.Yaw(heading), np.array([x, y, z]))
 
 
@@ -36,9 +37,11 @@ class PlanarMotion:
 
     @property
     def distance_m(self) -> float:
+        """How far the move went (m)."""
         return float(np.hypot(self.dx_m, self.dy_m))
 
     def pose3(self) -> gtsam.Pose3:
+        """The motion as a Pose3 (the new pose in the old one's frame)."""
         return gtsam.Pose3(gtsam.Rot3.Yaw(self.dheading_rad), np.array([self.dx_m, self.dy_m, 0.0]))
 
     def applied_to(self, x: float, y: float, heading: float) -> tuple[float, float, float]:

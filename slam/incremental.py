@@ -18,6 +18,8 @@ from numpy.typing import NDArray
 
 
 class IncrementalSolver(Protocol):
+    """What the factor graph needs of an incremental solver."""
+
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keep: Iterable[int], step: int) -> list[int]:
         """Add the step's new factors and values; returns the new factors' indices. `keep`
         are keys that must stay in the problem (with `values`' new keys stamped `step`)."""
@@ -28,12 +30,15 @@ class IncrementalSolver(Protocol):
         ...
 
     def estimate(self) -> gtsam.Values:
+        """The whole current estimate (costs time linear in the problem)."""
         ...
 
     def pose(self, key: int) -> gtsam.Pose3:
+        """The current estimate of one pose."""
         ...
 
     def covariance(self, key: int) -> NDArray[np.float64]:
+        """The marginal covariance of one variable, in its tangent space."""
         ...
 
     def smoothed_since(self, step: int) -> int:
@@ -41,7 +46,9 @@ class IncrementalSolver(Protocol):
         ...
 
 
-class Isam2Solver:
+class Isam2Solver(IncrementalSolver):
+    """Plain iSAM2: every pose stays in the problem."""
+
     def __init__(self, parameters: gtsam.ISAM2Params):
         self._isam = gtsam.ISAM2(parameters)
 
@@ -72,7 +79,10 @@ class Isam2Solver:
 MARGINALIZE_EVERY = 10
 
 
-class FixedLagSolver:
+class FixedLagSolver(IncrementalSolver):
+    """GTSAM's IncrementalFixedLagSmoother: poses older than `lag_steps` are marginalised,
+    `marginalize_every` at a time; the keys it is told to keep stay."""
+
     def __init__(self, parameters: gtsam.ISAM2Params, lag_steps: int, marginalize_every: int = MARGINALIZE_EVERY):
         self._lag = lag_steps
         self._every = marginalize_every
