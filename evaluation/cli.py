@@ -14,15 +14,13 @@ import threading
 import typing
 from collections.abc import Sequence
 from dataclasses import fields
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, NoReturn
 
+from evaluation.version import package_version
 from frontend.errors import AcousticSlamError
 
 NOT_BUILT = {
-    "record": "dataset recording (SOFA)",
-    "evaluate": "offline evaluation of a recorded dataset",
     "reproduce": "the thesis tables side by side",
     "sweep": "Dask sweeps",
 }
@@ -94,54 +92,108 @@ def _metavar(name: str, kind: Any) -> str:
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every sub-command; its scenario flags come from the settings tree."""
     parser = _Parser(prog="acoustic-slam", description="A robot that maps a room by listening to its own echoes.")
-    parser.add_argument("--version", action="version", version=f"acoustic-slam {_version()}")
+    parser.add_argument("--version", action="version", version=f"acoustic-slam {package_version()}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     explore = commands.add_parser("explore", help="online simulated exploration (no flags: the thesis scenario)")
     _add_setting_flags(explore)
     explore.add_argument("--config", type=Path, default=None, metavar="FILE",
                          help="settings file: a partial TOML tree (see 'acoustic-slam config') or an earlier report.json")
     explore.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<timestamp>)")
+    record = commands.add_parser("record", help="simulate a run and save every measurement as a SOFA dataset")
+    _add_setting_flags(record)
+    record.add_argument("--config", type=Path, default=None, metavar="FILE", help="settings file (see explore)")
+    record.add_argument("--out", type=Path, required=True, metavar="FILE.sofa", help="the SOFA file to write")
+    evaluate = commands.add_parser("evaluate", help="replay a SingleRoomMIMOSRIR dataset through the frontend and backends")
+    evaluate.add_argument("dataset", type=Path, metavar="FILE.sofa", help="the dataset (ours or any other tool's)")
+    evaluate.add_argument("--odometry-noise", dest="scenario.odometry_noise", type=_numbers(2, float), default=None,
+                          metavar="T,R", help="synthesize odometry from the recorded poses with this error per metre "
+                          "(T fraction, R degrees), and model it so in the backends (default: the file's odometry, "
+                          "else 0,0)")
+    evaluate.add_argument("--seed", dest="scenario.seed", type=int, default=None, help="seed of synthesized odometry")
+    evaluate.add_argument("--frontend", dest="frontend.method", choices=["thesis", "default"], default=None,
+                          help="echo processing (default: the file's, else default)")
+    evaluate.add_argument("--backend", dest="scenario.backend", choices=["all", "factor-graph", "ekf", "dead-reckoning"],
+                          default=None, help="which backends run (default: the file's, else all)")
+    evaluate.add_argument("--config", type=Path, default=None, metavar="FILE", help="settings file (see explore)")
+    evaluate.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<timestamp>)")
     commands.add_parser("config", help="print every setting's default as commented TOML")
     for name, what in NOT_BUILT.items():
         commands.add_parser(name, help=f"{what} [not built yet]")
     return parser
 
 
-def _version() -> str:
-    try:
-        return version("acoustic-slam")
-    except PackageNotFoundError:
-        return "unknown (not installed)"
-
-
-def resolve_settings(args: argparse.Namespace) -> Any:
-    """The settings tree of a command: the defaults, then --config, then the flags."""
+def resolve_settings(args: argparse.Namespace, base: Any = None) -> Any:
+    """The settings tree of a command: `base` (the defaults), then --config, then the flags."""
     from evaluation.settings import Settings, apply_overrides, load_settings
 
-    settings = load_settings(args.config) if args.config is not None else Settings()
+    base = base or Settings()
+    settings = load_settings(args.config, base) if args.config is not None else base
     given = {key: value for key, value in vars(args).items() if "." in key and value is not None}
     return apply_overrides(settings, given)
 
 
-def _explore(args: argparse.Namespace) -> int:
+def _progress_bar(total: int, what: str) -> tuple[Any, Any]:
+    """A progress callback whose bar appears with the first step done (so bad input shows
+    none), and a function that closes it."""
     from tqdm import tqdm
 
+    bars: list[tqdm] = []
+
+    def progress(step: int) -> None:
+        if not bars:
+            bars.append(tqdm(total=total, desc=what, unit="step", file=sys.stderr))
+        bars[0].update(1)
+
+    def close() -> None:
+        for bar in bars:
+            bar.close()
+
+    return progress, close
+
+
+def _record(args: argparse.Namespace) -> int:
+    from evaluation.replay import record
+
+    settings = resolve_settings(args)
+    progress, close = _progress_bar(settings.scenario.steps, "recording")
+    try:
+        result = record(settings, args.out, progress=progress)
+    finally:
+        close()
+    print(_table(result.report()))
+    print(f"wrote {args.out}: {result.steps + 1} measurements")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from evaluation.explore import default_out_dir
+    from evaluation.replay import dataset_header, evaluate, settings_for
+    from evaluation.settings import Settings
+
+    header = dataset_header(args.dataset)
+    settings = resolve_settings(args, settings_for(header, Settings()))
+    out = args.out or default_out_dir()
+    progress, close = _progress_bar(header.measurements - 1, "evaluating")
+    try:
+        result = evaluate(args.dataset, settings, out, odometry_given=getattr(args, "scenario.odometry_noise") is not None,
+                          progress=progress)
+    finally:
+        close()
+    print(_table(result.report()))
+    print(f"wrote {out / 'report.json'}")
+    return 0
+
+
+def _explore(args: argparse.Namespace) -> int:
     from evaluation.explore import default_out_dir, explore
 
     settings = resolve_settings(args)
     out = args.out or default_out_dir()
-    bars: list[tqdm] = []  # the bar appears with the first step done, so bad input shows no bar
-
-    def progress(step: int) -> None:
-        if not bars:
-            bars.append(tqdm(total=settings.scenario.steps, desc="exploring", unit="step", file=sys.stderr))
-        bars[0].update(1)
-
+    progress, close = _progress_bar(settings.scenario.steps, "exploring")
     try:
         result = explore(settings, out, progress=progress)
     finally:
-        for bar in bars:
-            bar.close()
+        close()
     print(_table(result.report()))
     print(f"wrote {out / 'report.json'}")
     return 0
@@ -151,15 +203,19 @@ def _fmt(value: float | None, digits: int = 4) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
+def _count(value: int | None) -> str:
+    return "-" if value is None else str(value)
+
+
 def _table(report: dict) -> str:
     rows = [("backend", "map RMS m", "ATE m", "wall offset m", "wall angle deg", "walls found", "false walls")]
     for name, scores in report["backends"].items():
         rows.append((name, _fmt(scores["map_rms_m"]), _fmt(scores["ate_rmse_m"]), _fmt(scores["wall_offset_rmse_m"]),
-                     _fmt(scores["wall_angle_rmse_deg"], 3), str(scores["walls_found"]), str(scores["false_walls"])))
+                     _fmt(scores["wall_angle_rmse_deg"], 3), _count(scores["walls_found"]), _count(scores["false_walls"])))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)) for row in rows]
     planner = report["planner"]
-    lines.append(f"planner: collisions {planner['collisions']}, min clearance {_fmt(planner['min_clearance_m'], 2)} m, "
+    lines.append(f"planner: collisions {'-' if planner['collisions'] is None else planner['collisions']}, min clearance {_fmt(planner['min_clearance_m'], 2)} m, "
                  f"perimeter coverage {_fmt(planner['perimeter_coverage'], 2)}")
     stages = ", ".join(f"{stage} {report['timing_ms'][stage]['median']:.1f}" for stage in ("simulate", "frontend", "backend", "planner"))
     lines.append(f"time: {report['wall_time_s']:.1f} s; per step, median ms: {stages}")
@@ -181,8 +237,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        if args.command == "explore":
-            return _explore(args)
+        if args.command in ("explore", "record", "evaluate"):
+            return {"explore": _explore, "record": _record, "evaluate": _evaluate}[args.command](args)
         if args.command == "config":
             from evaluation.settings import to_toml
 

@@ -17,11 +17,25 @@ from evaluation.scoring import min_clearance, perimeter_coverage, place_points, 
 from evaluation.settings import Excitation, Settings
 from evaluation.simulated_world import SimulatedWorld
 from frontend import mls
-from frontend.array import DEFAULT_ARRAY
+from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from sim import OdometryNoise, Pose, ShoeboxRoom
 from slam.backends import make_backend
-from slam.loop import run_online
+from slam.loop import World, run_online
+
+
+def simulated_world(settings: Settings) -> tuple[SimulatedWorld, NDArray[np.float64] | None]:
+    """The simulator of `settings.scenario`, and the excitation it plays (None: ideal)."""
+    scenario = settings.scenario
+    room = ShoeboxRoom(scenario.room, scenario.reflection)
+    start = Pose(*scenario.start, np.deg2rad(scenario.heading_deg))
+    excitation = mls(scenario.mls_order) if scenario.excitation is Excitation.MLS else None
+    world = SimulatedWorld(
+        room, start, DEFAULT_ARRAY, excitation=excitation, snr_db=scenario.snr_db,
+        odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=np.random.default_rng(scenario.seed),
+        image_order=scenario.image_order,
+    )
+    return world, excitation
 
 
 def run_exploration(settings: Settings, progress: Callable[[int], None] | None = None) -> ExplorationResult:
@@ -39,39 +53,71 @@ def run_exploration(settings: Settings, progress: Callable[[int], None] | None =
     ExplorationResult
         Its `report()` is report.json.
     """
+    world, excitation = simulated_world(settings)
+    return run_world(settings, world, settings.scenario.steps, DEFAULT_ARRAY, excitation, world.room.dimensions,
+                     world.truth_array, lambda: world.collisions, progress)
+
+
+def run_world(
+    settings: Settings,
+    world: World,
+    steps: int,
+    array: ArrayGeometry,
+    excitation: NDArray[np.float64] | None,
+    room: NDArray[np.float64] | None,
+    truth: Callable[[], NDArray[np.float64]],
+    collisions: Callable[[], int | None],
+    progress: Callable[[int], None] | None = None,
+    steer: bool = True,
+) -> ExplorationResult:
+    """Run the backends of `settings` in any world and score them.
+
+    Parameters
+    ----------
+    settings : Settings
+    world : World
+        The simulator, or a replayed dataset.
+    steps : int
+        Moves (steps + 1 measurements).
+    array : ArrayGeometry
+        The robot's array as the world has it.
+    excitation : (N,) array or None
+        What the world's recordings must be deconvolved by (None: they are RIRs).
+    room : (3,) array or None
+        The shoebox, corner at the origin, for scoring walls and the planner (None: the
+        trajectories are scored and the walls are not).
+    truth : callable
+        The true poses (K, 4) once the run is over.
+    collisions : callable
+        How many collisions the world counted (None where nobody counted).
+    progress : callable, optional
+    steer : bool
+        Whether the planner steers (False for a replay, whose path is recorded).
+    """
     began = time.perf_counter()
-    scenario = settings.scenario
-    room = ShoeboxRoom(scenario.room, scenario.reflection)
-    start = Pose(*scenario.start, np.deg2rad(scenario.heading_deg))
-    excitation = mls(scenario.mls_order) if scenario.excitation is Excitation.MLS else None
-    rng = np.random.default_rng(scenario.seed)
-    world = SimulatedWorld(
-        room, start, DEFAULT_ARRAY, excitation=excitation, snr_db=scenario.snr_db,
-        odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=rng, image_order=scenario.image_order,
-    )
-    start_pose = (start.x, start.y, start.z, start.heading)
+    start = truth()[0]  # the world's true start pose, known to every backend
     backends = [
-        make_backend(kind, start_pose, scenario.odometry_noise, DEFAULT_ARRAY.source, association=settings.association,
-                     factor_graph=settings.factor_graph, ekf=settings.ekf)
-        for kind in scenario.backend.kinds()
+        make_backend(kind, tuple(float(v) for v in start), settings.scenario.odometry_noise, array.source,  # type: ignore[arg-type]
+                     association=settings.association, factor_graph=settings.factor_graph, ekf=settings.ekf)
+        for kind in settings.scenario.backend.kinds()
     ]
     timings = run_online(
-        world, backends, scenario.steps, array=DEFAULT_ARRAY, excitation=excitation, frontend=settings.frontend,
-        planner=settings.planner, progress=progress,
+        world, backends, steps, array=array, excitation=excitation, frontend=settings.frontend,
+        planner=settings.planner, progress=progress, steer=steer,
     )
-    truth = world.truth_array()
+    true_poses = truth()
+    planes = None if room is None else ShoeboxRoom(room).planes
     runs = []
     for backend in backends:
         poses = backend.poses()
         pose_index, wall_points = backend.accepted
-        scores = score_backend(pose_index, wall_points, poses, backend.walls(), truth, room.planes)
+        scores = score_backend(pose_index, wall_points, poses, backend.walls(), true_poses, planes)
         runs.append(BackendRun(backend.name, poses, pose_index, wall_points, backend.walls(), scores))
     planner = PlannerScores(
-        min_clearance(room.dimensions, truth[:, :2]), world.collisions, perimeter_coverage(room.dimensions, truth[:, :2])
+        None if room is None else min_clearance(room, true_poses[:, :2]), collisions(),
+        None if room is None else perimeter_coverage(room, true_poses[:, :2]),
     )
-    return ExplorationResult(
-        settings, truth, room.dimensions, room.planes, tuple(runs), planner, timings, time.perf_counter() - began
-    )
+    return ExplorationResult(settings, true_poses, room, planes, tuple(runs), planner, timings, time.perf_counter() - began)
 
 
 def write_tum(path: Path, poses: NDArray[np.float64]) -> None:

@@ -23,14 +23,17 @@ COLOURS = {"factor_graph": "tab:blue", "ekf": "tab:green", "dead_reckoning": "ta
 THESIS_STEPS = (1, 10, 50, 150, 300, 500, 1000)
 
 
-def _room(axes, dimensions: NDArray[np.float64]) -> None:
-    length, width = dimensions[:2]
-    axes.plot([0, length, length, 0, 0], [0, 0, width, width, 0], color="black", linewidth=1.0, label="true walls")
+def _room(axes, dimensions: NDArray[np.float64] | None) -> None:
+    """The true walls from above (none drawn for a dataset without a room)."""
     axes.set_aspect("equal")
-    axes.set_xlim(-0.5, length + 0.5)
-    axes.set_ylim(-0.5, width + 0.5)
     axes.set_xlabel("x (m)")
     axes.set_ylabel("y (m)")
+    if dimensions is None:
+        return
+    length, width = dimensions[:2]
+    axes.plot([0, length, length, 0, 0], [0, 0, width, width, 0], color="black", linewidth=1.0, label="true walls")
+    axes.set_xlim(-0.5, length + 0.5)
+    axes.set_ylim(-0.5, width + 0.5)
 
 
 def _seen_from_above(points: NDArray[np.float64], height: float) -> NDArray[np.float64]:
@@ -39,7 +42,7 @@ def _seen_from_above(points: NDArray[np.float64], height: float) -> NDArray[np.f
     return points[np.abs(points[:, 2] - height) < 1.0] if points.size else points.reshape(-1, 3)
 
 
-def plot_map(path: Path, dimensions: NDArray[np.float64], truth: NDArray[np.float64], runs: Sequence[BackendRun]) -> None:
+def plot_map(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[np.float64], runs: Sequence[BackendRun]) -> None:
     """Map points and trajectories of every backend over the true room, from above."""
     figure, axes = plt.subplots(figsize=(6, 6))
     _room(axes, dimensions)
@@ -56,7 +59,7 @@ def plot_map(path: Path, dimensions: NDArray[np.float64], truth: NDArray[np.floa
     plt.close(figure)
 
 
-def plot_map_steps(path: Path, dimensions: NDArray[np.float64], run: BackendRun) -> None:
+def plot_map_steps(path: Path, dimensions: NDArray[np.float64] | None, run: BackendRun) -> None:
     """The map after 1, 10, 50, 150, 300, 500 and 1000 steps (thesis Figures 4.2-4.8)."""
     poses = run.poses
     steps = [s for s in THESIS_STEPS if s <= poses.shape[0] - 1] or [poses.shape[0] - 1]
@@ -75,15 +78,12 @@ def plot_map_steps(path: Path, dimensions: NDArray[np.float64], run: BackendRun)
 
 
 def write_ply(path: Path, points: NDArray[np.float64]) -> None:
-    """The map points as an ASCII PLY point cloud (open3d). open3d refuses to write a cloud
-    without points, so an empty map is written as the valid PLY of no vertices it would be."""
-    import open3d
+    """The map points as an ASCII PLY point cloud (x, y, z in metres, double precision).
 
+    Written with numpy rather than open3d: importing open3d costs some 160 MB resident, a
+    third of a long run's memory budget, for a text header and a row per point. The file is
+    read back by open3d in the tests. A map without points is the valid PLY of no vertices."""
     xyz = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if xyz.shape[0] == 0:
-        Path(path).write_text("ply\nformat ascii 1.0\ncomment acoustic-slam: nothing mapped\n"
-                              "element vertex 0\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
-        return
-    cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(xyz))
-    if not open3d.io.write_point_cloud(Path(path), cloud, write_ascii=True):
-        raise OSError(f"open3d could not write {path}")
+    header = ("ply\nformat ascii 1.0\ncomment acoustic-slam map points (m)\n"
+              f"element vertex {xyz.shape[0]}\nproperty double x\nproperty double y\nproperty double z\nend_header")
+    np.savetxt(path, xyz, fmt="%.9f", header=header, comments="")

@@ -46,12 +46,13 @@ class ExplorationResult:
 
     settings: Settings
     truth: NDArray[np.float64]  # (K, 4): true poses
-    room: NDArray[np.float64]  # (3,): the shoebox's dimensions (m)
-    true_planes: NDArray[np.float64]  # (6, 4)
+    room: NDArray[np.float64] | None  # (3,): the shoebox's dimensions (m); None if unknown
+    true_planes: NDArray[np.float64] | None  # (6, 4)
     backends: tuple[BackendRun, ...]
     planner: PlannerScores
     timings: StepTimings
     wall_time_s: float
+    dataset: dict[str, Any] | None = None  # what a replayed dataset held (evaluate)
 
     @property
     def steps(self) -> int:
@@ -71,4 +72,5 @@ class ExplorationResult:
             "timing_ms": timing_summary(asdict(self.timings)),
             "wall_time_s": self.wall_time_s,
             "settings": settings,
+            **({} if self.dataset is None else {"dataset": self.dataset}),
         }

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 WALL_MATCH_DEG = 5.0
 WALL_MATCH_M = 0.1
@@ -86,19 +87,23 @@ class BackendScores:
     ate_rmse_m: float | None
     wall_offset_rmse_m: float | None
     wall_angle_rmse_deg: float | None
-    walls_found: int
-    false_walls: int
+    walls_found: int | None  # None: no true room to match against
+    false_walls: int | None
     walls: list[WallScore]
 
 
 def score_backend(
     pose_index: NDArray[np.int64], wall_points: NDArray[np.float64], poses: NDArray[np.float64],
-    planes: NDArray[np.float64], truth: NDArray[np.float64] | None, true_planes: NDArray[np.float64],
+    planes: NDArray[np.float64], truth: NDArray[np.float64] | None, true_planes: NDArray[np.float64] | None,
 ) -> BackendScores:
     """Scores of one backend: its map points (pose index, robot-frame wall point), its pose
     estimates (K, 4), its planes (rows nx, ny, nz, d; none for dead reckoning, whose planes
-    are fitted to its points), against the true poses (K, 4) and planes."""
+    are fitted to its points), against the true poses (K, 4) and planes (None: no room known,
+    so only the trajectory is scored)."""
     points = place_points(pose_index, wall_points, poses)
+    ate = None if truth is None else float(np.sqrt(np.mean(np.sum((poses[:, :3] - truth[:, :3]) ** 2, axis=1))))
+    if true_planes is None:
+        return BackendScores(None, int(points.shape[0]), ate, None, None, None, None, [])
     distances = distance_to_nearest_plane(points, true_planes) if points.size else np.zeros(0)
     estimated = planes if planes.shape[0] else fit_planes_to_points(points, true_planes)
     walls = match_planes(estimated, true_planes)
@@ -106,7 +111,7 @@ def score_backend(
     return BackendScores(
         map_rms_m=float(np.sqrt(np.mean(distances**2))) if distances.size else None,
         reflector_points=int(points.shape[0]),
-        ate_rmse_m=None if truth is None else float(np.sqrt(np.mean(np.sum((poses[:, :3] - truth[:, :3]) ** 2, axis=1)))),
+        ate_rmse_m=ate,
         wall_offset_rmse_m=float(np.sqrt(np.mean([w.offset_error_m**2 for w in matched]))) if matched else None,
         wall_angle_rmse_deg=float(np.sqrt(np.mean([w.angle_error_deg**2 for w in matched]))) if matched else None,
         walls_found=len({w.true_index for w in matched}),
@@ -125,7 +130,9 @@ def perimeter_coverage(dimensions: NDArray[np.float64], trajectory_xy: NDArray[n
         t = np.arange(count) / count
         pieces.append(np.array(a) + t[:, None] * (np.array(b) - np.array(a)))
     points = np.concatenate(pieces)
-    nearest = np.min(np.linalg.norm(points[:, None, :] - trajectory_xy[None, :, :], axis=2), axis=1)
+    # a k-d tree of the path: a long run's path against every wall point at once would take
+    # memory in proportion to both (320 MB at 50 000 steps in the thesis room)
+    nearest, _ = cKDTree(trajectory_xy).query(points, distance_upper_bound=COVERAGE_RADIUS_M + 1.0)
     return float(np.mean(nearest <= COVERAGE_RADIUS_M))
 
 

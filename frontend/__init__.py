@@ -3,7 +3,7 @@
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from frontend.mls import deconvolve, deconvolve_hadamard, mls
-from frontend.observe import WallObservation, observe_recording, observe_walls
+from frontend.observe import WallObservation, impulse_responses, observe_recording, observe_walls
 from frontend.peaks import PeakMethod, Peaks, find_peaks
 from frontend.settings import FrontendMethod, FrontendSettings
 
@@ -19,6 +19,7 @@ __all__ = [
     "deconvolve",
     "deconvolve_hadamard",
     "find_peaks",
+    "impulse_responses",
     "mls",
     "observe_recording",
     "observe_walls",

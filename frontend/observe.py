@@ -144,6 +144,27 @@ def observe_walls(
     return _observe_default(h, fs, c, array, settings, expected_planes)
 
 
+def impulse_responses(recording: ArrayLike, excitation: NDArray[np.float64] | None) -> NDArray[np.float64]:
+    """The RIRs the ears work on: the first RESPONSE_SAMPLES samples (all, for a shorter
+    period) of each channel's recording deconvolved by the excitation, or the recording
+    itself when `excitation` is None.
+
+    Parameters
+    ----------
+    recording : (M, N) array
+        One steady-state period per microphone.
+    excitation : (N,) array or None
+        The periodic excitation played (an MLS period).
+
+    Returns
+    -------
+    (M, K) array
+    """
+    if excitation is None:
+        return np.asarray(recording, dtype=np.float64)
+    return deconvolve(recording, excitation, rir_samples=min(RESPONSE_SAMPLES, np.asarray(excitation).size))
+
+
 def observe_recording(
     recording: ArrayLike,
     excitation: NDArray[np.float64] | None,
@@ -174,10 +195,7 @@ def observe_recording(
         Nearest first.
     """
     settings = settings or FrontendSettings()
-    if excitation is None:
-        rirs = np.asarray(recording, dtype=np.float64)
-    else:
-        rirs = deconvolve(recording, excitation, rir_samples=min(RESPONSE_SAMPLES, np.asarray(excitation).size))
+    rirs = impulse_responses(recording, excitation)
     expected = expected_planes if settings.method is FrontendMethod.DEFAULT else None
     return observe_walls(rirs, array.fs, array=array, c=array.c, settings=settings, expected_planes=expected)
 

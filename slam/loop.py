@@ -28,11 +28,13 @@ class World(Protocol):
     """What the robot can do: record one period per microphone, and drive."""
 
     def measure(self) -> NDArray[np.float64]:
-        """One steady-state period of the four microphones' recordings, (4, N)."""
+        """One steady-state period of the microphones' recordings, (M, N) (or the RIRs
+        themselves, for the ideal excitation or a recorded dataset)."""
         ...
 
-    def move(self, forward_m: float, turn_rad: float) -> PlanarMotion:
-        """Turn, then drive; returns what the odometry reports."""
+    def move(self, forward_m: float, turn_rad: float) -> PlanarMotion | None:
+        """Turn, then drive; returns what the odometry reports. A replayed dataset ignores the
+        command and returns the recorded motion to its next measurement (None after the last)."""
         ...
 
 
@@ -73,8 +75,10 @@ def run_online(
     frontend: FrontendSettings | None = None,
     planner: PlannerSettings | None = None,
     progress: Callable[[int], None] | None = None,
+    steer: bool = True,
 ) -> StepTimings:
-    """Run `steps` measure-and-move steps; the first backend's map steers the planner.
+    """Run `steps` moves, measuring before each and once more at the end (steps + 1
+    measurements); the first backend's map steers the planner.
 
     Parameters
     ----------
@@ -83,25 +87,28 @@ def run_online(
     backends : sequence of Backend
         Every estimator to update; the first one steers and tells the ears what to expect.
     steps : int
-        How many measurements.
+        How many moves.
     array : ArrayGeometry
         The robot's array, sample rate and speed of sound.
     excitation : (N,) array or None
         The played period (None: the recordings are the RIRs).
     frontend, planner : settings of the ears and of the planner.
     progress : callable, optional
-        Called with the step index after every step.
+        Called with the step index after every move.
+    steer : bool
+        Whether the planner steers; a replayed dataset moves as it was recorded.
 
     Returns
     -------
     StepTimings
+        One entry per measurement (the last has no planning or move).
     """
     frontend = frontend or FrontendSettings()
     settings = planner or PlannerSettings()
     times: dict[str, list[float]] = {stage: [] for stage in STAGES}
     odometry: PlanarMotion | None = None
     command: tuple[float, float] | None = None
-    for step in range(steps):
+    for step in range(steps + 1):
         began = time.perf_counter()
         recording = world.measure()
         measured = time.perf_counter()
@@ -111,21 +118,19 @@ def run_online(
         observed = time.perf_counter()
         for backend in backends:
             backend.update(odometry, observations)
-        updated = time.perf_counter()
-        # a move the odometry says fell well short ran into something the map does not hold
-        blocked = command is not None and odometry is not None and command[0] > 0 and odometry.distance_m < 0.5 * command[0]
-        command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked)
-        planned = time.perf_counter()
-        odometry = world.move(*command)
-        moved = time.perf_counter()
+        updated = planned = moved = time.perf_counter()
+        if step < steps:
+            # a move the odometry says fell well short ran into something the map does not hold
+            blocked = command is not None and odometry is not None and command[0] > 0 and odometry.distance_m < 0.5 * command[0]
+            command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked) if steer else (0.0, 0.0)
+            planned = time.perf_counter()
+            odometry = world.move(*command)
+            moved = time.perf_counter()
         times["simulate"].append(1e3 * ((measured - began) + (moved - planned)))
         times["frontend"].append(1e3 * (observed - measured))
         times["backend"].append(1e3 * (updated - observed))
         times["planner"].append(1e3 * (planned - updated))
         times["step"].append(1e3 * (moved - began))
-        if progress is not None:
+        if progress is not None and step < steps:
             progress(step)
-    # the last move's odometry is applied so every backend ends at the robot's final pose
-    for backend in backends:
-        backend.update(odometry, [])
     return StepTimings(**{stage: np.array(values) for stage, values in times.items()})

@@ -48,6 +48,11 @@ def test_files_are_written_and_trajectories_are_tum(small_run):
     out, _ = small_run
     for name in ("map.png", "map_steps.png", "map.ply", "trajectory_truth.tum", "trajectory_factor_graph.tum"):
         assert (out / name).stat().st_size > 0
+    import open3d  # an independent reader of the PLY
+
+    cloud = np.asarray(open3d.io.read_point_cloud(str(out / "map.ply")).points)
+    report = json.loads((out / "report.json").read_text())
+    assert cloud.shape == (report["backends"]["factor_graph"]["reflector_points"], 3) and np.all(np.isfinite(cloud))
     rows = np.loadtxt(out / "trajectory_truth.tum")
     assert rows.shape == (41, 8)
     np.testing.assert_allclose(np.linalg.norm(rows[:, 4:], axis=1), 1.0)
