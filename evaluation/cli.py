@@ -22,7 +22,6 @@ from frontend.errors import AcousticSlamError
 
 NOT_BUILT = {
     "reproduce": "the thesis tables side by side",
-    "sweep": "Dask sweeps",
 }
 #: Exit status of a sub-command that is not built yet.
 NOT_BUILT_STATUS = 3
@@ -55,7 +54,7 @@ def _shown(value: Any) -> str:
     return "unset" if value is None else str(value)
 
 
-def _add_setting_flags(parser: argparse.ArgumentParser) -> None:
+def _add_setting_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
     """A flag for every settings field that declares one; its value lands in `dest` = the
     dotted key, and stays None unless given (the tree keeps the one copy of the defaults)."""
     from evaluation.settings import Settings
@@ -66,7 +65,7 @@ def _add_setting_flags(parser: argparse.ArgumentParser) -> None:
         hints = typing.get_type_hints(type(values))
         for f in fields(values):
             flag = f.metadata.get("flag")
-            if not flag:
+            if not flag or flag in skip:
                 continue
             kind = hints[f.name]
             arguments = [a for a in typing.get_args(kind) if a is not type(None)]
@@ -116,6 +115,23 @@ def build_parser() -> argparse.ArgumentParser:
                           default=None, help="which backends run (default: the file's, else all)")
     evaluate.add_argument("--config", type=Path, default=None, metavar="FILE", help="settings file (see explore)")
     evaluate.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<timestamp>)")
+    sweep = commands.add_parser("sweep", help="many random rooms x noise draws x settings on Dask; resumable")
+    sweep.add_argument("--rooms", type=int, default=None, help="random shoeboxes (sides 3-15 m, heights 2.5-10 m)")
+    sweep.add_argument("--seeds", type=int, default=1, help="noise draws per room (default: 1)")
+    sweep.add_argument("--snr-db", dest="sweep_snr", default=None, metavar="S1,S2",
+                       help="recording SNRs to sweep (dB; 'none': noiseless) (default: the scenario's)")
+    sweep.add_argument("--odometry-noise", dest="sweep_odometry", default=None, metavar="T,R;T,R",
+                       help="odometry noise levels to sweep, ';' between levels (default: the scenario's)")
+    sweep.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V1,V2",
+                       help="a settings key and its values to sweep (repeatable)")
+    sweep.add_argument("--datasets", nargs="+", type=Path, default=(), metavar="FILE",
+                       help="evaluate these recorded files instead of simulating rooms")
+    sweep.add_argument("--workers", type=int, default=2, help="local cluster: worker processes, one thread each")
+    sweep.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="use a running Dask scheduler")
+    sweep.add_argument("--seed", dest="sweep_seed", type=int, default=0, help="seed of the rooms and of the noise draws")
+    _add_setting_flags(sweep, skip=("--snr-db", "--odometry-noise", "--seed"))
+    sweep.add_argument("--config", type=Path, default=None, metavar="FILE", help="settings file (see explore)")
+    sweep.add_argument("--out", type=Path, required=True, help="the sweep's directory (rerun it to resume)")
     commands.add_parser("config", help="print every setting's default as commented TOML")
     for name, what in NOT_BUILT.items():
         commands.add_parser(name, help=f"{what} [not built yet]")
@@ -199,6 +215,38 @@ def _explore(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from evaluation.sweep import SweepGrid, parse_values, plan_tasks, run_sweep
+
+    settings = resolve_settings(args)
+    try:
+        snr = (settings.scenario.snr_db,) if args.sweep_snr is None else tuple(
+            None if v.strip().lower() == "none" else float(v) for v in args.sweep_snr.split(",") if v.strip())
+        odometry = (settings.scenario.odometry_noise,) if args.sweep_odometry is None else tuple(
+            _numbers(2, float)(level) for level in args.sweep_odometry.split(";") if level.strip())
+    except (ValueError, argparse.ArgumentTypeError) as exc:
+        raise AcousticSlamError(f"--snr-db or --odometry-noise: {exc}") from None
+    sets = []
+    for item in args.sets:
+        key, equals, values = item.partition("=")
+        if not equals:
+            raise AcousticSlamError(f"--set {item}: write KEY=V1,V2")
+        sets.append((key.strip(), parse_values(values) if values.strip() else ()))
+    datasets = tuple(str(Path(p).resolve()) for p in args.datasets)
+    rooms = args.rooms if args.rooms is not None else (0 if datasets else 1)
+    grid = SweepGrid(rooms, args.seeds, snr, odometry, tuple(sets), datasets)
+    tasks = plan_tasks(settings, grid, args.sweep_seed, synthesize_odometry=args.sweep_odometry is not None)
+    progress, close = _progress_bar(len(tasks), "sweeping")
+    try:
+        summary = run_sweep(tasks, args.out, workers=args.workers, scheduler=args.scheduler,
+                            progress=lambda done, total: progress(done))
+    finally:
+        close()
+    print(f"{summary['tasks']} tasks ({summary['failed']} failed); wrote {args.out / 'results.jsonl'}, "
+          f"{args.out / 'summary.json'}, {args.out / 'summary.png'}")
+    return 0
+
+
 def _fmt(value: float | None, digits: int = 4) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
@@ -237,8 +285,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        if args.command in ("explore", "record", "evaluate"):
-            return {"explore": _explore, "record": _record, "evaluate": _evaluate}[args.command](args)
+        if args.command in ("explore", "record", "evaluate", "sweep"):
+            return {"explore": _explore, "record": _record, "evaluate": _evaluate, "sweep": _sweep}[args.command](args)
         if args.command == "config":
             from evaluation.settings import to_toml
 

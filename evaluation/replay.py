@@ -126,35 +126,44 @@ def synthesized_odometry(poses: NDArray[np.float64], noise: tuple[float, float],
     return odometry
 
 
-def evaluate(path: Path, settings: Settings, out: Path, *, odometry_given: bool = False,
-             progress: Callable[[int], None] | None = None) -> ExplorationResult:
-    """Replay the dataset at `path` through the frontend and every backend of `settings`,
-    and write the same report, figures, TUM and PLY as `explore` to `out`.
+def replay(path: Path, settings: Settings, *, odometry_given: bool = False,
+           progress: Callable[[int], None] | None = None) -> ExplorationResult:
+    """Replay the dataset at `path` through the frontend and every backend of `settings`.
 
     Parameters
     ----------
     path : Path
         A SingleRoomMIMOSRIR file with four or more receivers (ours or any other tool's).
     settings : Settings
-        The settings (already including the file's own, see `dataset_settings`).
-    out : Path
-        The output directory (the rules of `evaluation.output`).
+        The settings (already including the file's own, see `settings_for`).
     odometry_given : bool
-        Whether --odometry-noise was given: then odometry is synthesized from the poses with it
-        even where the file has its own.
+        Whether odometry noise was asked for (--odometry-noise): then odometry is synthesized
+        from the poses with it even where the file has its own.
+    progress : callable, optional
+
+    Returns
+    -------
+    ExplorationResult
+        With `dataset` saying what the file held.
     """
+    with open_dataset(path) as (info, read):
+        poses, room = _in_room_frame(info)
+        if info.odometry is None or odometry_given:
+            odometry = synthesized_odometry(poses, settings.scenario.odometry_noise, np.random.default_rng(settings.scenario.seed))
+        else:
+            odometry = info.odometry
+        world = DatasetWorld(read, odometry, info.measurements)
+        result = run_world(settings, world, info.measurements - 1, info.array, None, room, lambda: poses,
+                           lambda: None, progress, steer=False)
+    return replace(result, dataset=_dataset_report(info, odometry_given))
+
+
+def evaluate(path: Path, settings: Settings, out: Path, *, odometry_given: bool = False,
+             progress: Callable[[int], None] | None = None) -> ExplorationResult:
+    """`replay`, and write the same report, figures, TUM and PLY as `explore` to `out` (the
+    rules of `evaluation.output`; checked before the replay)."""
     with output_directory(out, "evaluate") as staging:
-        with open_dataset(path) as (info, read):
-            poses, room = _in_room_frame(info)
-            if info.odometry is None or odometry_given:
-                odometry = synthesized_odometry(poses, settings.scenario.odometry_noise,
-                                                np.random.default_rng(settings.scenario.seed))
-            else:
-                odometry = info.odometry
-            world = DatasetWorld(read, odometry, info.measurements)
-            result = run_world(settings, world, info.measurements - 1, info.array, None, room, lambda: poses,
-                               lambda: None, progress, steer=False)
-        result = replace(result, dataset=_dataset_report(info, odometry_given))
+        result = replay(path, settings, odometry_given=odometry_given, progress=progress)
         try:
             write_results(staging, result)
         except OSError as exc:

@@ -137,7 +137,7 @@ class DatasetWriter:
 
     def close(self, collisions: int) -> None:
         """Finish the file, with the number of collisions the simulated robot had."""
-        self._file.setncattr(COLLISIONS, int(collisions))
+        self._file.setncattr(COLLISIONS, str(int(collisions)))  # SOFA attributes are strings
         self._file.close()
 
 

@@ -84,28 +84,26 @@ def planes_from_wall_points(wall_points: NDArray[np.float64]) -> tuple[list[gtsa
 def plane_covariance(
     wall_point: NDArray[np.float64], covariance: NDArray[np.float64], bases: NDArray[np.float64] | None = None
 ) -> NDArray[np.float64]:
-    """The wall-point covariance (m^2) carried into OrientedPlane3's local coordinates (the
-    normal's two tangent coordinates in Unit3's basis B, then d). Several at once:
-    `wall_point` (n, 3) and `covariance` (n, 3, 3) give (n, 3, 3). `bases` (n, 3, 2), the
-    measured normals' Unit3 bases, if the caller has them already.
+    """The wall-point covariance (m^2) carried into the plane factor's error,
+    measured.errorVector(predicted): GTSAM's [B^T n_predicted, d_measured - d_predicted], B the
+    measured normal's Unit3 basis. Several at once: `wall_point` (n, 3) and `covariance`
+    (n, 3, 3) give (n, 3, 3). `bases` (n, 3, 2), the measured normals' bases, if the caller
+    has them already.
 
-    With w the wall point, n = -w / |w| and d = |w|: dn = -(I - n n^T) dw / |w|, whose tangent
-    coordinates are B^T dn = -B^T dw / |w| (B^T n = 0), and dd = n_w^T dw with n_w = w / |w|.
-
-    (The plane factor's error, measured.errorVector(predicted), counts the normal with the
-    other sign, which reverses the normal-offset cross terms; carried that way instead, the
-    noisy thesis-room maps came out worse - 0.0112 / 0.0103 / 0.0100 m against 0.0081 /
-    0.0091 / 0.0051 m for seeds 1 to 3 - though with synthetic Gaussian wall points of known,
-    correlated covariance fed straight to the backend the factor's own convention was the
-    better one (ATE 0.013 against 0.016 m over six runs). So the real echoes' errors are not
-    yet described by their covariances in some way that this sign happens to suit; it stays
-    as measured best until that is found. See tests/slam/test_geometry.py.)"""
+    With w the wall point, n = -w / |w| and d = |w|: a measurement error dw turns the measured
+    normal by dn = -(I - n n^T) dw / |w|, so the normal part of the error, B^T n_p = -B^T dn,
+    moves by B^T dw / |w| (B^T n = 0), and the offset part by dd = w^T dw / |w|. (The normal
+    part counts predicted minus measured and the offset part measured minus predicted, so
+    in OrientedPlane3's local coordinates the normal-offset cross terms are the other way
+    round; tests/slam/test_geometry.py checks both by Monte Carlo. docs/development.md tells
+    how carrying them the other way once measured better on three seeds, and why it was
+    luck.)"""
     w = np.asarray(wall_point, dtype=np.float64)
     points = w.reshape(-1, 3)
     distance = np.sqrt(np.sum(points * points, axis=1))
     if bases is None:
         bases = np.array([gtsam.Unit3(-p / r).basis() for p, r in zip(points, distance)])
     bases = np.asarray(bases).reshape(-1, 3, 2)
-    jacobian = np.concatenate([-np.transpose(bases, (0, 2, 1)), points[:, None, :]], axis=1) / distance[:, None, None]
+    jacobian = np.concatenate([np.transpose(bases, (0, 2, 1)), points[:, None, :]], axis=1) / distance[:, None, None]
     carried = jacobian @ np.asarray(covariance, dtype=np.float64).reshape(-1, 3, 3) @ np.transpose(jacobian, (0, 2, 1))
     return carried.reshape(w.shape[:-1] + (3, 3))

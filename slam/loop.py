@@ -87,7 +87,7 @@ def run_online(
     backends : sequence of Backend
         Every estimator to update; the first one steers and tells the ears what to expect.
     steps : int
-        How many moves.
+        How many moves (the first `planner.start_listens` of them stand still at the start).
     array : ArrayGeometry
         The robot's array, sample rate and speed of sound.
     excitation : (N,) array or None
@@ -122,7 +122,10 @@ def run_online(
         if step < steps:
             # a move the odometry says fell well short ran into something the map does not hold
             blocked = command is not None and odometry is not None and command[0] > 0 and odometry.distance_m < 0.5 * command[0]
-            command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked) if steer else (0.0, 0.0)
+            if steer and step >= settings.start_listens:
+                command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked)
+            else:  # listening at the start pose, or a replay (whose moves are recorded)
+                command = (0.0, 0.0)
             planned = time.perf_counter()
             odometry = world.move(*command)
             moved = time.perf_counter()

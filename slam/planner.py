@@ -37,6 +37,13 @@ class PlannerSettings:
     #: until a wall ahead turns it (thesis 3.3.1: "keep the robot moving in its current
     #: direction"); steering at a far wall would turn it round on the spot.
     right_search_m: float = setting(3.0, "a wall further to the right than this (m) is not followed", above=0.0)
+    #: Only the start pose is known: the map's orientation rests on what is heard there and in
+    #: the first steps, before the odometry's heading error grows, and no later observation can
+    #: correct it. Listening at the start many times pins it down (at 20 dB with 2 deg/m
+    #: odometry, 20 listens cut the thesis room's map error about threefold).
+    start_listens: int = setting(
+        20, "measurements at the known start pose before the first move (they fix the map's orientation)", low=0
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self)

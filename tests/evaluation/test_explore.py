@@ -109,7 +109,7 @@ def test_bad_input_is_one_line_and_exit_status_2(tmp_path, arguments, message):
 
 
 def test_unbuilt_commands_say_so_and_fail(capsys):
-    assert main(["sweep"]) != 0
+    assert main(["reproduce"]) != 0
     assert "not built yet" in capsys.readouterr().err
 
 

@@ -1,8 +1,9 @@
 """No choice of `--out` loses a user's file; every run ends whole or with a clean refusal.
 
-Each case runs against every command that writes a directory (`WRITING_COMMANDS`: add a
+Each case runs against every command that writes a directory (the `command` fixture: add a
 command there when it arrives), with a real directory holding a file the program did not
-write, checked by content afterwards.
+write, checked by content afterwards. `record`'s single file has its own cases below and in
+tests/evaluation/test_datasets.py.
 """
 
 from __future__ import annotations
@@ -25,14 +26,28 @@ from evaluation.output import MANIFEST, STAGING_PREFIX, output_directory, output
 from frontend.errors import AcousticSlamError
 
 SMALL = ["--room", "4,3,2.5", "--start", "1,1,1", "--steps", "2"]
-#: Every command that writes an output directory, with flags for a quick run.
-WRITING_COMMANDS = {"explore": ["explore", *SMALL]}
 PRECIOUS = "a draft a person wrote\n"
 
 
-@pytest.fixture(params=sorted(WRITING_COMMANDS))
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory) -> str:
+    path = tmp_path_factory.mktemp("dataset") / "small.sofa"
+    assert main(["record", *SMALL, "--out", str(path)]) == 0
+    return str(path)
+
+
+@pytest.fixture(params=["explore", "evaluate"])
 def command(request) -> list[str]:
-    return WRITING_COMMANDS[request.param]
+    """Every command that writes an output directory, with what a quick run takes."""
+    if request.param == "evaluate":
+        return ["evaluate", request.getfixturevalue("small_dataset")]
+    return ["explore", *SMALL]
+
+
+@pytest.fixture
+def explore_command() -> list[str]:
+    """For the cases only a simulated run can make (how long, how loud): explore."""
+    return ["explore", *SMALL]
 
 
 @pytest.fixture(autouse=True)
@@ -60,7 +75,7 @@ def no_staging_left(*places: Path) -> bool:
 
 
 def one_error_line(capsys, *words: str) -> str:
-    err = [line for line in capsys.readouterr().err.splitlines() if line.strip() and "exploring" not in line]
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip() and "step/s]" not in line]
     assert len(err) == 1, err
     assert "Traceback" not in err[0] and all(word in err[0] for word in words), err[0]
     return err[0]
@@ -229,9 +244,9 @@ def test_a_full_disk_while_writing_an_earlier_outputs_update_keeps_the_earlier_o
 
 
 @pytest.mark.parametrize("extra", [["--steps", "1"], ["--steps", "2"], ["--steps", "3", "--snr-db", "-30"]])
-def test_runs_that_map_nothing_still_report_everything(command, tmp_path, extra):
+def test_runs_that_map_nothing_still_report_everything(explore_command, tmp_path, extra):
     out = tmp_path / "run"
-    assert run(command, out, *extra) == 0
+    assert run(explore_command, out, *extra) == 0
     report = json.loads((out / "report.json").read_text())
     for scores in report["backends"].values():
         assert {"map_rms_m", "reflector_points", "ate_rmse_m", "wall_offset_rmse_m", "wall_angle_rmse_deg",
@@ -260,12 +275,12 @@ def _start(command: list[str], out: Path) -> subprocess.Popen:
 
 
 @pytest.mark.parametrize("sent, status, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
-def test_an_interrupted_run_leaves_the_earlier_output_intact(command, tmp_path, sent, status, word):
+def test_an_interrupted_run_leaves_the_earlier_output_intact(explore_command, tmp_path, sent, status, word):
     out = tmp_path / "run"
-    assert run(command, out) == 0
+    assert run(explore_command, out) == 0
     (out / "notes.txt").write_text(PRECIOUS)
     before = snapshot(out)
-    process = _start(command, out)
+    process = _start(explore_command, out)
     # wait until the run is under way: the progress bar appears with its first step
     deadline = time.monotonic() + 120
     seen = ""
@@ -283,9 +298,9 @@ def test_an_interrupted_run_leaves_the_earlier_output_intact(command, tmp_path, 
     assert no_staging_left(tmp_path)
 
 
-def test_an_interrupted_new_run_leaves_nothing(command, tmp_path):
+def test_an_interrupted_new_run_leaves_nothing(explore_command, tmp_path):
     out = tmp_path / "new" / "run"
-    process = _start(command, out)
+    process = _start(explore_command, out)
     seen = ""
     deadline = time.monotonic() + 120
     while "exploring" not in seen and time.monotonic() < deadline and process.poll() is None:

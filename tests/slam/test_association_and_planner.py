@@ -72,9 +72,8 @@ def test_the_gate_agrees_with_gtsams_plane_error_to_first_order():
         d_error = np.zeros((3, 3), order="F")
         error = predicted.errorVector(measured, d_error, np.zeros((3, 3), order="F"))
         jacobian = d_error @ d_pose
-        flip = np.diag([-1.0, -1.0, 1.0])  # into errorVector's convention (tests/slam/test_geometry.py)
         total = (
-            flip @ plane_covariance(wall_point, point_covariance) @ flip + jacobian @ pose_covariance @ jacobian.T
+            plane_covariance(wall_point, point_covariance) + jacobian @ pose_covariance @ jacobian.T
             + np.diag(np.array([LANDMARK_SIGMAS[0], LANDMARK_SIGMAS[0], LANDMARK_SIGMAS[1]]) ** 2)
         )
         reference = error @ np.linalg.solve(total, error)

@@ -23,36 +23,40 @@ def test_plane_from_wall_point_follows_the_design_convention():
     np.testing.assert_allclose(world.planeCoefficients(), [0.0, 1.0, 0.0, 0.0], atol=1e-12)
 
 
-def test_plane_covariance_by_monte_carlo():
-    """In OrientedPlane3's local coordinates, cross terms included."""
-    rng = np.random.default_rng(1)
-    point = np.array([2.0, -1.0, 0.5])
-    covariance = np.array([[1e-4, 1.5e-4, 0.0], [1.5e-4, 4e-4, 5e-5], [0.0, 5e-5, 2.5e-5]])
-    base = plane_from_wall_point(point)
-    samples = rng.multivariate_normal(point, covariance, 20000)
-    local = np.array([base.localCoordinates(plane_from_wall_point(p)) for p in samples])
-    predicted = plane_covariance(point, covariance)
-    np.testing.assert_allclose(np.cov(local.T), predicted, atol=0.03 * np.abs(predicted).max())
+FLIP = np.diag([-1.0, -1.0, 1.0])  # between the factor's error and OrientedPlane3's local coordinates
 
 
-def test_the_factors_error_counts_the_normal_the_other_way_known_and_kept():
-    """The plane factor's error, measured.errorVector(predicted), has the normal-offset cross
-    terms of plane_covariance reversed (Monte Carlo). Carried in its convention the noisy maps
-    were worse (slam/geometry.py); this pins the finding so a change to either side shows."""
+def test_plane_covariance_is_the_factors_error_covariance_by_monte_carlo():
+    """The plane factor's error, measured.errorVector(predicted), over noisy wall points:
+    its covariance, cross terms included, is what plane_covariance says."""
     rng = np.random.default_rng(1)
     point = np.array([2.0, -1.0, 0.5])
     covariance = np.array([[1e-4, 1.5e-4, 0.0], [1.5e-4, 4e-4, 5e-5], [0.0, 5e-5, 2.5e-5]])
     true = plane_from_wall_point(point)
     samples = rng.multivariate_normal(point, covariance, 20000)
     errors = np.array([plane_from_wall_point(p).errorVector(true) for p in samples])
-    flip = np.diag([-1.0, -1.0, 1.0])
-    predicted = flip @ plane_covariance(point, covariance) @ flip
+    predicted = plane_covariance(point, covariance)
     np.testing.assert_allclose(np.cov(errors.T), predicted, atol=0.03 * np.abs(predicted).max())
+    assert abs(predicted[0, 2]) > 0.1 * np.sqrt(predicted[0, 0] * predicted[2, 2])  # the cross terms matter here
+
+
+def test_in_local_coordinates_the_cross_terms_are_the_other_way():
+    """OrientedPlane3.localCoordinates counts the normal measured minus predicted, as the
+    offset: the same covariance with the normal-offset cross terms reversed."""
+    rng = np.random.default_rng(1)
+    point = np.array([2.0, -1.0, 0.5])
+    covariance = np.array([[1e-4, 1.5e-4, 0.0], [1.5e-4, 4e-4, 5e-5], [0.0, 5e-5, 2.5e-5]])
+    base = plane_from_wall_point(point)
+    samples = rng.multivariate_normal(point, covariance, 20000)
+    local = np.array([base.localCoordinates(plane_from_wall_point(p)) for p in samples])
+    predicted = FLIP @ plane_covariance(point, covariance) @ FLIP
+    np.testing.assert_allclose(np.cov(local.T), predicted, atol=0.03 * np.abs(predicted).max())
 
 
 @pytest.mark.parametrize("point", [[2.0, -1.0, 0.5], [0.0, 0.0, -5.0], [-8.5, 0.1, 0.0]])
 def test_plane_covariance_matches_a_central_difference_jacobian(point):
-    """The closed-form Jacobian against numerical derivatives of localCoordinates."""
+    """The closed-form Jacobian against numerical derivatives of localCoordinates (whose
+    normal part is the factor error's with the other sign)."""
     point = np.array(point)
     base = plane_from_wall_point(point)
     step = 1e-6
@@ -64,4 +68,5 @@ def test_plane_covariance_matches_a_central_difference_jacobian(point):
         minus = base.localCoordinates(plane_from_wall_point(point - delta))
         jacobian[:, axis] = (plus - minus) / (2 * step)
     covariance = np.array([[1e-4, 2e-5, 0.0], [2e-5, 4e-4, 1e-5], [0.0, 1e-5, 2.5e-5]])
-    np.testing.assert_allclose(plane_covariance(point, covariance), jacobian @ covariance @ jacobian.T, rtol=1e-6, atol=1e-14)
+    np.testing.assert_allclose(FLIP @ plane_covariance(point, covariance) @ FLIP, jacobian @ covariance @ jacobian.T,
+                               rtol=1e-6, atol=1e-14)
