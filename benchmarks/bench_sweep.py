@@ -24,6 +24,11 @@ def sweep(out: Path, workers: int) -> float:
     return time.perf_counter() - began
 
 
+def task_seconds(out: Path) -> float:
+    """The tasks' own run times, summed."""
+    return sum(json.loads(line)["report"]["wall_time_s"] for line in (out / "results.jsonl").read_text().splitlines())
+
+
 def reports(out: Path) -> dict[int, dict]:
     by_id = {}
     for line in (out / "results.jsonl").read_text().splitlines():
@@ -34,13 +39,31 @@ def reports(out: Path) -> dict[int, dict]:
     return by_id
 
 
+LOOP = "import time; t = time.perf_counter(); s = sum(i * i for i in range(20_000_000)); print(time.perf_counter() - t)"
+
+
+def parallel_capacity() -> float:
+    """How many CPU-bound processes' worth of work two side by side get done, measured now:
+    2 x (a plain loop's time alone) / (its time with a twin beside it). 2.0 on two free cores."""
+    alone = float(subprocess.run([sys.executable, "-c", LOOP], capture_output=True, text=True, check=True).stdout)
+    twins = [subprocess.Popen([sys.executable, "-c", LOOP], stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    side_by_side = [float(p.communicate()[0]) for p in twins]
+    return 2.0 * alone / (sum(side_by_side) / 2.0)
+
+
 def main() -> None:
+    capacity = parallel_capacity()
+    print(f"this machine now: two CPU-bound processes side by side do {capacity:.2f} x the work of one "
+          "(the bound on any two-worker speedup)")
     with tempfile.TemporaryDirectory() as scratch:
         one = sweep(Path(scratch) / "one", 1)
         two = sweep(Path(scratch) / "two", 2)
         same = reports(Path(scratch) / "one") == reports(Path(scratch) / "two")
+        busy = task_seconds(Path(scratch) / "one"), task_seconds(Path(scratch) / "two")
     print(f"four tasks: one worker {one:.1f} s, two workers {two:.1f} s: {one / two:.2f} x faster "
           f"(target >= 1.7); reports identical: {same}")
+    print(f"the tasks' own run times, summed: {busy[0]:.1f} s on one worker, {busy[1]:.1f} s on two "
+          "(the rest is starting Python, the cluster and the workers' kernels, and the summary)")
 
 
 if __name__ == "__main__":

@@ -305,9 +305,9 @@ def plot_summary(path: Path, summary: dict[str, Any]) -> None:
                         capsize=2, label=backend)
         ax.set_yticks(np.arange(len(labels)), labels if ax is axes[0][0] else [""] * len(labels), fontsize=7)
         ax.set_xlabel(metric + " (median, bar to p90)")
-        values = [v for point in summary["grid_points"].values() for k, v in point.items() if k.endswith(f".{metric}")]
-        if metric.endswith("_m") and values and min(v["median"] for v in values) > 0:
-            ax.set_xscale("log")
+        if metric.endswith("_m"):
+            ax.set_xscale("symlog", linthresh=1e-4)  # millimetres to metres; zero allowed
+        ax.set_xlim(left=0.0 if metric.endswith("_m") else -0.5)
     axes[0][0].legend(fontsize=7)
     figure.suptitle(f"sweep: {summary['tasks']} tasks, {summary['failed']} failed")
     figure.tight_layout()

@@ -393,3 +393,19 @@ def test_world_planes_agree_with_gtsams_plane_transform():
         wall_point = rng.normal(size=3) * 3
         expected = plane_from_wall_point(wall_point).transform(pose.inverse()).planeCoefficients()
         np.testing.assert_allclose(world_planes(wall_point, pose.rotation().matrix(), pose.translation())[0], expected, atol=1e-12)
+
+
+def test_the_robot_listens_at_its_start_pose_before_it_moves():
+    """`start_listens` measurements at the known start pose, then the planner drives."""
+    from slam.planner import PlannerSettings
+
+    room = ShoeboxRoom([6.0, 5.0, 3.0])
+    world = SimulatedWorld(room, Pose(1.5, 1.5, 1.2, 0.0), DEFAULT_ARRAY, excitation=None, snr_db=None,
+                           odometry_noise=OdometryNoise(0.02, 2.0), rng=np.random.default_rng(0))
+    backend = FactorGraphBackend((1.5, 1.5, 1.2, 0.0), (0.02, 2.0))
+    timings = run_online(world, [backend], 8, array=DEFAULT_ARRAY, excitation=None, planner=PlannerSettings(start_listens=5))
+    truth = world.truth_array()
+    assert truth.shape == (9, 4) and timings.frontend.shape == (9,)  # 8 moves, 9 measurements
+    np.testing.assert_array_equal(truth[:6], np.repeat(truth[:1], 6, axis=0))  # 5 moves that stand still
+    assert np.linalg.norm(truth[8, :2] - truth[5, :2]) > 0.05
+    np.testing.assert_allclose(backend.poses()[:6, :3], truth[:6, :3], atol=1e-4)  # the odometry floor
