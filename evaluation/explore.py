@@ -20,6 +20,7 @@ from frontend import mls
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from sim import OdometryNoise, Pose, ShoeboxRoom
+from sim.engines import AcousticEngine, BuiltinEngine, Engine, HybridEngine
 from slam.backends import make_backend
 from slam.loop import World, run_online
 
@@ -27,13 +28,17 @@ from slam.loop import World, run_online
 def simulated_world(settings: Settings) -> tuple[SimulatedWorld, NDArray[np.float64] | None]:
     """The simulator of `settings.scenario`, and the excitation it plays (None: ideal)."""
     scenario = settings.scenario
-    room = ShoeboxRoom(scenario.room, scenario.reflection)
+    room = ShoeboxRoom(scenario.room, scenario.wall_reflection)
     start = Pose(*scenario.start, np.deg2rad(scenario.heading_deg))
     excitation = mls(scenario.mls_order) if scenario.excitation is Excitation.MLS else None
+    engine: AcousticEngine = BuiltinEngine(room, scenario.image_order)
+    if scenario.engine is Engine.PYROOMACOUSTICS:
+        engine = HybridEngine(tuple(scenario.room), 1.0 - scenario.wall_reflection**2, scenario.scattering,  # type: ignore[arg-type]
+                              scenario.material, scenario.hybrid_order, scenario.rays)
     world = SimulatedWorld(
         room, start, DEFAULT_ARRAY, excitation=excitation, snr_db=scenario.snr_db,
-        odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=np.random.default_rng(scenario.seed),
-        image_order=scenario.image_order,
+        odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=np.random.default_rng(scenario.seed), engine=engine,
+        band_hz=scenario.transducer_band,
     )
     return world, excitation
 

@@ -29,6 +29,7 @@ from slam.association import AssociationSettings
 from slam.backends import BackendKind
 from slam.ekf import EkfSettings
 from slam.factor_graph import FactorGraphSettings
+from sim.engines import Engine
 from slam.planner import PlannerSettings
 
 
@@ -80,11 +81,38 @@ class Scenario:
     )
     seed: int = setting(0, "random seed: a run is reproducible bit for bit", low=0, flag="--seed")
     reflection: float = setting(0.2, "pressure reflection coefficient of every wall", above=-1.0, high=0.999999, flag="--reflection")
-    image_order: int = setting(2, "image sources per axis and side: (2n+1)^3 in all", low=0, high=10)
+    absorption: float | None = setting(
+        None, "energy absorption of every wall, instead of the reflection (reflection = sqrt(1 - absorption))",
+        low=0.0, high=1.0, flag="--absorption",
+    )
+    image_order: int = setting(2, "built-in engine: image sources per axis and side, (2n+1)^3 in all", low=0, high=10)
+    engine: Engine = setting(
+        Engine.BUILTIN, "'builtin' (image sources) or 'pyroomacoustics' (hybrid: image sources and ray tracing)",
+        flag="--engine",
+    )
+    scattering: float = setting(0.1, "pyroomacoustics: energy scattering of every wall", low=0.0, high=1.0,
+                                flag="--scattering")
+    material: str | None = setting(
+        None, "pyroomacoustics: a material of its database for every wall (frequency dependent; overrides absorption)",
+        flag="--material",
+    )
+    hybrid_order: int = setting(3, "pyroomacoustics: image sources up to this order, the ray tracer does the rest",
+                                low=0, high=20)
+    rays: int = setting(2000, "pyroomacoustics: rays traced from the loudspeaker at every step", low=100)
+    transducer_band: tuple[float, float] | None = setting(
+        None, "the loudspeaker and microphone chain as a band-pass LO,HI (Hz, 4th-order Butterworth); unset: broadband",
+        above=0.0, flag="--transducer-band",
+    )
+
+    @property
+    def wall_reflection(self) -> float:
+        """The pressure reflection coefficient the walls have (from `absorption` if given)."""
+        return self.reflection if self.absorption is None else float(np.sqrt(1.0 - self.absorption))
 
     def __post_init__(self) -> None:
         coerce_enum(self, "excitation", Excitation)
         coerce_enum(self, "backend", BackendSelection)
+        coerce_enum(self, "engine", Engine)
         check_bounds(self)
         room, start = np.asarray(self.room), np.asarray(self.start)
         if np.all(room > 0) and not (np.all(start > 0) and np.all(start < room)):

@@ -6,8 +6,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from frontend.array import ArrayGeometry
+from sim import MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, execute_move, record, transducers
+from sim.engines import AcousticEngine, BuiltinEngine, transducer_band
+from sim.recording import fold_to_period
 from slam.geometry import PlanarMotion
-from sim import MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, execute_move, record, room_response, transducers
 
 
 class SimulatedWorld:
@@ -27,6 +29,8 @@ class SimulatedWorld:
         rng: np.random.Generator,
         image_order: int = 2,
         pulse: Pulse = Pulse.PETERSON,
+        engine: AcousticEngine | None = None,
+        band_hz: tuple[float, float] | None = None,
     ):
         self.room = room
         self.array = array
@@ -36,8 +40,8 @@ class SimulatedWorld:
         self._snr_db = snr_db
         self._noise = odometry_noise
         self._rng = rng
-        self._order = image_order
-        self._pulse = pulse
+        self._engine = engine or BuiltinEngine(room, image_order, pulse)
+        self._band = band_hz
 
     @property
     def pose(self) -> Pose:
@@ -46,14 +50,17 @@ class SimulatedWorld:
 
     def measure(self) -> NDArray[np.float64]:
         """What the four microphones record at the true pose: one period of the excitation
-        through the room (the RIRs themselves for the ideal excitation), (4, N)."""
+        through the room (the RIRs themselves for the ideal excitation), (4, N). A response
+        longer than the period folds onto it, as a periodic measurement does."""
         body = transducers(self.pose, self.array)
-        length = None if self._excitation is None else self._excitation.size
-        response = room_response(
-            self.room, body.source, body.microphones, fs=self.array.fs, c=self.array.c, n=self._order,
-            pulse=self._pulse, length=length,
-        )
-        return record(response.rirs, self._excitation, snr_db=self._snr_db, rng=self._rng)
+        period = None if self._excitation is None else self._excitation.size
+        length = period if isinstance(self._engine, BuiltinEngine) else None
+        rirs = self._engine.rirs(body.source, body.microphones, self.array.fs, self.array.c, length, self._rng)
+        if self._band is not None:
+            rirs = transducer_band(rirs, self.array.fs, self._band)
+        if period is not None:
+            rirs = fold_to_period(rirs, period)
+        return record(rirs, self._excitation, snr_db=self._snr_db, rng=self._rng)
 
     def move(self, forward_m: float, turn_rad: float) -> PlanarMotion:
         """Turn, then drive, with the wheels' errors; returns what the odometry reports."""

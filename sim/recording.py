@@ -52,6 +52,17 @@ def periodic_recording(excitation: ArrayLike, rirs: ArrayLike) -> NDArray[np.flo
     return recording
 
 
+def fold_to_period(rirs: ArrayLike, period: int) -> NDArray[np.float64]:
+    """RIRs longer than an excitation's period folded onto it, h[k] + h[k + N] + ...: what a
+    steady-state periodic measurement of a long room response records (time aliasing)."""
+    h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
+    if h.shape[1] <= period:
+        return h
+    padded = np.zeros((h.shape[0], -(-h.shape[1] // period) * period))
+    padded[:, : h.shape[1]] = h
+    return padded.reshape(h.shape[0], -1, period).sum(axis=1)
+
+
 @functools.lru_cache(maxsize=8)
 def _spectrum(signal_bytes: bytes, length: int) -> NDArray[np.complex128]:
     spectrum = np.fft.rfft(np.frombuffer(signal_bytes, dtype=np.float64), n=length)

@@ -33,9 +33,11 @@ def test_config_prints_every_key_as_toml_that_reads_back_as_the_defaults(capsys)
     unset = {key for key in setting_keys() if f"# {key.split('.')[1]} =" in text}
     assert printed | unset == set(setting_keys())
     # every key has its meaning written above it
+    import re
+
     lines = text.splitlines()
     for i, line in enumerate(lines):
-        if "=" in line and not line.startswith("["):
+        if re.match(r"^(# )?[a-z_0-9]+ =", line):  # a key, set or left unset
             assert lines[i - 1].startswith("# ") and len(lines[i - 1]) > 10, line
 
 
