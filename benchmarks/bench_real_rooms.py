@@ -27,6 +27,7 @@ from sim import Pose, ShoeboxRoom, record, transducers
 from sim.engines import BuiltinEngine, HybridEngine, transducer_band
 from sim.recording import fold_to_period
 from slam.association import AssociationSettings
+from slam.phantoms import explained_as_image
 
 WORLDS = {
     "built-in, order 2": lambda room: (BuiltinEngine(ShoeboxRoom(room, 0.2)), None),
@@ -50,7 +51,7 @@ def main(poses: int, seed: int) -> None:
     sequence = mls(15)
     usable = AssociationSettings().min_confidence
     for name, make in WORLDS.items():
-        heard, near, offsets, angles, false, times = 0, 0, [], [], 0, []
+        heard, near, offsets, angles, false, images, times = 0, 0, [], [], 0, 0, []
         for index, (room, pose) in enumerate(cases):
             engine, band = make(room)
             body = transducers(pose, DEFAULT_ARRAY)
@@ -76,13 +77,16 @@ def main(poses: int, seed: int) -> None:
                     angles.append(angle[wall])
                 else:
                     false += 1
+                    # the echo of a path off two or three walls: a phantom the backend must reject
+                    world_image = pose.position + pose.rotation @ o.virtual_source
+                    images += bool(explained_as_image(world_image, body.source, truth, 0.1, max_order=3))
             within = {w for w in range(6) if distances[w] <= NEAR_M}
             near += len(within)
             heard += len(within & matched)
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
         print(f"{name:22s}: walls within 4 m heard usable {100 * heard / max(near, 1):5.1f} % ({heard} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
-              f"{false / poses:4.2f}, frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms",
+              f"{false / poses:4.2f} ({images / poses:4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms",
               flush=True)
 
 

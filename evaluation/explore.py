@@ -33,7 +33,7 @@ def simulated_world(settings: Settings) -> tuple[SimulatedWorld, NDArray[np.floa
     excitation = mls(scenario.mls_order) if scenario.excitation is Excitation.MLS else None
     engine: AcousticEngine = BuiltinEngine(room, scenario.image_order)
     if scenario.engine is Engine.PYROOMACOUSTICS:
-        engine = HybridEngine(tuple(scenario.room), 1.0 - scenario.wall_reflection**2, scenario.scattering,  # type: ignore[arg-type]
+        engine = HybridEngine(scenario.room, 1.0 - scenario.wall_reflection**2, scenario.scattering,
                               scenario.material, scenario.hybrid_order, scenario.rays)
     world = SimulatedWorld(
         room, start, DEFAULT_ARRAY, excitation=excitation, snr_db=scenario.snr_db,
@@ -100,9 +100,9 @@ def run_world(
         Whether the planner steers (False for a replay, whose path is recorded).
     """
     began = time.perf_counter()
-    start = truth()[0]  # the world's true start pose, known to every backend
+    x, y, z, heading = (float(v) for v in truth()[0])  # the world's true start pose, known to every backend
     backends = [
-        make_backend(kind, tuple(float(v) for v in start), settings.scenario.odometry_noise, array.source,  # type: ignore[arg-type]
+        make_backend(kind, (x, y, z, heading), settings.scenario.odometry_noise, array.source,
                      association=settings.association, factor_graph=settings.factor_graph, ekf=settings.ekf)
         for kind in settings.scenario.backend.kinds()
     ]

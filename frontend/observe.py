@@ -239,20 +239,29 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
     delays, amplitudes, sigmas, noises, blended = [], [], [], [], []
     expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre)
-    for peaks in find_peaks_per_channel(
+    for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
-    ):
+    )):
         assert peaks.fit_residuals is not None  # the pulse fit always leaves its residuals
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
         # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
-        noise = np.maximum(peaks.noise_sigma, np.sqrt(peaks.fit_residuals / 3.0))
-        spread = noise / np.maximum(np.abs(peaks.amplitudes), 1e-300) / np.sqrt(information)
-        delays.append(peaks.delays_samples)
-        amplitudes.append(peaks.amplitudes)
+        local = local_floor(h[channel], peaks.delays_samples)
+        # where the room's diffuse tail, not the noise, is the floor around an echo (the local
+        # floor well above the noise measured at the end of the response), it is the floor
+        diffuse = local > DIFFUSE_FACTOR * peaks.noise_sigma
+        floor = np.where(diffuse, local, peaks.noise_sigma)
+        # there an echo must stand out of the floor around it as it must out of the noise
+        # elsewhere: peaks of the tail itself pass a threshold set by the noise at the end
+        kept = ~diffuse | (np.abs(peaks.amplitudes) > settings.detection_sigmas * local)
+        floor, residuals, amplitude = floor[kept], peaks.fit_residuals[kept], peaks.amplitudes[kept]
+        noise = np.maximum(floor, np.sqrt(residuals / 3.0))
+        spread = noise / np.maximum(np.abs(amplitude), 1e-300) / np.sqrt(information)
+        delays.append(peaks.delays_samples[kept])
+        amplitudes.append(amplitude)
         sigmas.append(np.hypot(spread, timing_floor))
         noises.append(noise)
-        blended.append(peaks.fit_residuals > np.maximum(settings.misfit_sigmas**2 * peaks.noise_sigma**2, (misfit * peaks.amplitudes) ** 2))
+        blended.append(residuals > np.maximum(settings.misfit_sigmas**2 * floor**2, (misfit * amplitude) ** 2))
     groups = group_consistent(
         delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises
     )
@@ -271,6 +280,26 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         WallObservation(normals[g], float(offsets[g]), covariances[g], virtual[g], groups.delays_samples[g], float(confidence[g]))
         for g in order
     ]
+
+
+#: The local floor around an echo is measured this many samples either side of it, leaving out
+#: the pulse itself (LOCAL_GAP samples either side).
+LOCAL_WINDOW = 96
+LOCAL_GAP = 4
+#: Neighbouring echoes lift the local floor of a sparse response to 1.4-1.7 noise sigmas (20 dB,
+#: thesis room); above twice the noise it is the room's diffuse tail.
+DIFFUSE_FACTOR = 3.0
+
+
+def local_floor(rir: NDArray[np.float64], delays: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The floor an echo stands on, measured around it: 1.4826 x the median |sample| within
+    LOCAL_WINDOW samples either side, less LOCAL_GAP samples either side of the echo. Where a
+    room reverberates, the diffuse tail around each echo is far above the noise at the end of
+    the response; in a sparse response the median is of empty samples and the floor is zero."""
+    index = np.rint(np.asarray(delays)).astype(np.int64)
+    offsets = np.concatenate([np.arange(-LOCAL_WINDOW, -LOCAL_GAP), np.arange(LOCAL_GAP + 1, LOCAL_WINDOW + 1)])
+    samples = np.clip(index[:, None] + offsets[None, :], 0, rir.size - 1)
+    return 1.4826 * np.median(np.abs(rir[samples]), axis=1) if index.size else np.zeros(0)
 
 
 def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre: float) -> NDArray[np.float64]:

@@ -35,6 +35,6 @@ def test_noisy_odometry_and_20_db(noisy_run):
     graph = noisy_run["backends"]["factor_graph"]
     dead_reckoning = noisy_run["backends"]["dead_reckoning"]
     assert graph["ate_rmse_m"] <= 0.015  # 0.011 measured; 0.017 before the start listens
-    assert graph["map_rms_m"] <= 0.005  # 0.0031 measured; 0.0074 before
+    assert graph["map_rms_m"] <= 0.005  # 0.0036 measured; 0.0074 before
     assert dead_reckoning["ate_rmse_m"] >= 5.0 * graph["ate_rmse_m"]
     assert noisy_run["planner"]["collisions"] == 0

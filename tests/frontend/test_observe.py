@@ -303,3 +303,19 @@ def test_the_thesis_wall_point_covariance_by_monte_carlo():
     points = locate_thesis(noisy, edge) / 2.0
     predicted = thesis_wall_point_covariance(ranges, edge, sample**2 / 12.0)
     assert np.linalg.norm(np.cov(points.T) - predicted) < 0.05 * np.linalg.norm(predicted)
+
+
+def test_the_local_floor_is_the_diffuse_tail_around_an_echo_and_nothing_in_a_sparse_response():
+    """A synthetic response: white noise of sigma 1e-3, and from sample 1000 a decaying
+    diffuse tail 30 times louder; echoes sit in both parts."""
+    from frontend.observe import local_floor
+
+    rng = np.random.default_rng(2)
+    k = np.arange(4000)
+    tail = np.where(k >= 1000, 0.03 * np.exp(-(k - 1000) / 4000.0), 0.0)
+    rir = rng.normal(0.0, 1e-3, k.size) + tail * rng.normal(size=k.size)
+    rir[[500, 520, 1500, 1530]] += 0.5
+    floors = local_floor(rir, np.array([500.0, 520.0, 1500.0, 1530.0]))
+    assert floors[:2] == pytest.approx(1e-3, rel=0.3)  # the noise: the other echo does not count
+    expected = np.hypot(1e-3, 0.03 * np.exp(-500 / 4000.0))
+    assert floors[2:] == pytest.approx(expected, rel=0.3)
