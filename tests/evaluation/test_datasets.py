@@ -238,10 +238,9 @@ def _make(case, path):
                   "dimensions": _listener_rows, "rate": _negative_rate, "up": _tilted}.get(case)
         foreign_file(path, measurements=6, mutate=mutate)
         if case == "three-receivers":
-            from netCDF4 import Dataset
+            import sofar
 
             smaller = path.with_name("three.sofa")
-            import sofar
 
             sofa = sofar.read_sofa(str(path), verify=False, verbose=False)
             sofa.ReceiverPosition = sofa.ReceiverPosition[:3]
@@ -249,7 +248,6 @@ def _make(case, path):
             sofa.Data_Delay = np.zeros((1, 3, 1))
             sofar.write_sofa(str(smaller), sofa)
             smaller.replace(path)
-            del Dataset
 
 
 @pytest.mark.parametrize(
