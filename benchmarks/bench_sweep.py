@@ -1,4 +1,4 @@
-"""Sweeps scale with workers: the same four-task sweep (two random rooms x two SNRs, 400
+"""Sweeps scale with workers: the same four-task sweep (two random rooms x two SNRs, 1000
 steps each, MLS-15) on a local Dask cluster of one worker and of two, whole command timed.
 
     .venv/bin/python benchmarks/bench_sweep.py
@@ -18,7 +18,7 @@ from pathlib import Path
 
 def sweep(out: Path, workers: int) -> float:
     began = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "evaluation.cli", "sweep", "--rooms", "2", "--snr-db", "30,20", "--steps", "400",
+    subprocess.run([sys.executable, "-m", "evaluation.cli", "sweep", "--rooms", "2", "--snr-db", "30,20", "--steps", "1000",
                     "--odometry-noise", "0.02,2", "--workers", str(workers), "--out", str(out)],
                    check=True, capture_output=True)
     return time.perf_counter() - began
