@@ -10,18 +10,19 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from evaluation.figures import plot_map, plot_map_steps, write_ply
+from evaluation.figures import plot_map, plot_map_steps, plot_rir, write_ply
 from evaluation.output import output_directory
-from evaluation.result import BackendRun, ExplorationResult, PlannerScores
+from evaluation.result import BackendRun, ExplorationResult, FirstStep, PlannerScores
 from evaluation.scoring import min_clearance, perimeter_coverage, place_points, score_backend
 from evaluation.settings import Excitation, Settings
 from evaluation.simulated_world import SimulatedWorld
-from frontend import mls
+from frontend import impulse_responses, mls, observe_walls
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from sim import OdometryNoise, Pose, ShoeboxRoom
 from sim.engines import AcousticEngine, BuiltinEngine, Engine, HybridEngine
 from slam.backends import make_backend
+from slam.geometry import PlanarMotion
 from slam.loop import World, run_online
 
 
@@ -106,11 +107,17 @@ def run_world(
                      association=settings.association, factor_graph=settings.factor_graph, ekf=settings.ekf)
         for kind in settings.scenario.backend.kinds()
     ]
+    first = _FirstMeasurement(world)
     timings = run_online(
-        world, backends, steps, array=array, excitation=excitation, frontend=settings.frontend,
+        first, backends, steps, array=array, excitation=excitation, frontend=settings.frontend,
         planner=settings.planner, progress=progress, steer=steer,
     )
     true_poses = truth()
+    assert first.recording is not None  # the loop measures at least once
+    rirs = impulse_responses(first.recording, excitation)
+    heard = observe_walls(rirs, array.fs, array=array, c=array.c, settings=settings.frontend)
+    step0 = FirstStep(array.fs, rirs, np.array([o.delays for o in heard]).reshape(-1, array.n_microphones),
+                      None if room is None else first_order_delays(ShoeboxRoom(room).planes, true_poses[0], array))
     planes = None if room is None else ShoeboxRoom(room).planes
     runs = []
     for backend in backends:
@@ -122,7 +129,36 @@ def run_world(
         None if room is None else min_clearance(room, true_poses[:, :2]), collisions(),
         None if room is None else perimeter_coverage(room, true_poses[:, :2]),
     )
-    return ExplorationResult(settings, true_poses, room, planes, tuple(runs), planner, timings, time.perf_counter() - began)
+    return ExplorationResult(settings, true_poses, room, planes, tuple(runs), planner, timings, time.perf_counter() - began,
+                             first_step=step0)
+
+
+class _FirstMeasurement:
+    """A world that keeps its first recording (for the RIR figure), otherwise the world itself."""
+
+    def __init__(self, world: World):
+        self._world = world
+        self.recording: NDArray[np.float64] | None = None
+
+    def measure(self) -> NDArray[np.float64]:
+        recording = self._world.measure()
+        if self.recording is None:
+            self.recording = recording
+        return recording
+
+    def move(self, forward_m: float, turn_rad: float) -> PlanarMotion | None:
+        return self._world.move(forward_m, turn_rad)
+
+
+def first_order_delays(planes: NDArray[np.float64], pose: NDArray[np.float64], array: ArrayGeometry) -> NDArray[np.float64]:
+    """When each wall's first-order echo reaches each microphone (samples), (W, M): the
+    loudspeaker mirrored in the wall, seen from the pose (x, y, z, heading)."""
+    c, s = np.cos(pose[3]), np.sin(pose[3])
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    source = rotation @ array.source + pose[:3]
+    microphones = array.microphones @ rotation.T + pose[:3]
+    images = source[None, :] - 2.0 * (planes[:, :3] @ source + planes[:, 3])[:, None] * planes[:, :3]
+    return np.linalg.norm(images[:, None, :] - microphones[None, :, :], axis=2) * array.fs / array.c
 
 
 def write_tum(path: Path, poses: NDArray[np.float64]) -> None:
@@ -154,6 +190,8 @@ def write_results(directory: Path, result: ExplorationResult) -> None:
     primary = result.backends[0]
     plot_map(directory / "map.png", result.room, result.truth, result.backends)
     plot_map_steps(directory / "map_steps.png", result.room, primary)
+    if result.first_step is not None:
+        plot_rir(directory / "rir.png", result.first_step)
     write_ply(directory / "map.ply", place_points(primary.pose_index, primary.wall_points, primary.poses))
 
 

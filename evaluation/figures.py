@@ -16,7 +16,7 @@ from numpy.typing import NDArray  # noqa: E402
 from evaluation.scoring import place_points  # noqa: E402
 
 if TYPE_CHECKING:
-    from evaluation.result import BackendRun
+    from evaluation.result import BackendRun, FirstStep
 
 COLOURS = {"factor_graph": "tab:blue", "ekf": "tab:green", "dead_reckoning": "tab:red"}
 #: The thesis's Figures 4.2-4.8 show the map after these many steps.
@@ -72,6 +72,36 @@ def plot_map_steps(path: Path, dimensions: NDArray[np.float64] | None, run: Back
             axes.scatter(points[:, 0], points[:, 1], s=2, color=COLOURS.get(run.name, "tab:gray"))
         axes.plot(poses[:step, 0], poses[:step, 1], color="black", linewidth=0.6)
         axes.set_title(f"{step} step{'s' if step > 1 else ''}")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def plot_rir(path: Path, step: FirstStep) -> None:
+    """The first measurement's RIRs, one panel per microphone, with the arrivals the frontend
+    detected and the true first-order arrivals marked (as thesis Figure 2.2)."""
+    channels = step.rirs.shape[0]
+    marks = [step.detected.reshape(-1)] + ([] if step.true is None else [step.true.reshape(-1)])
+    last = max([float(np.max(m)) for m in marks if m.size] + [200.0])
+    end = min(step.rirs.shape[1], int(last * 1.15) + 20)
+    time_ms = np.arange(end) / step.fs * 1e3
+    figure, axes = plt.subplots(channels, 1, figsize=(8, 1.6 * channels + 0.6), sharex=True, squeeze=False)
+    for channel, ax in enumerate(axes[:, 0]):
+        ax.plot(time_ms, step.rirs[channel, :end], color="black", linewidth=0.6)
+        # the echoes, not the direct sound, set the scale (the direct sound is clipped)
+        after = int(np.argmax(np.abs(step.rirs[channel, :end]))) + 10
+        echoes = np.max(np.abs(step.rirs[channel, after:end])) if after < end else 0.0
+        if echoes > 0:
+            ax.set_ylim(-1.3 * echoes, 1.3 * echoes)
+        if step.true is not None:
+            for t in step.true[:, channel]:
+                ax.axvline(t / step.fs * 1e3, color="tab:green", linewidth=0.8, alpha=0.6)
+        for t in step.detected[:, channel]:
+            ax.axvline(t / step.fs * 1e3, color="tab:red", linewidth=0.8, linestyle="--")
+        ax.set_ylabel(f"mic {channel + 1}")
+    axes[0, 0].set_title("first measurement (direct sound clipped): detected arrivals (red, dashed), "
+                         "true first-order echoes (green)", fontsize=9)
+    axes[-1, 0].set_xlabel("time after the excitation (ms)")
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)

@@ -41,6 +41,18 @@ class PlannerScores:
 
 
 @dataclass(frozen=True)
+class FirstStep:
+    """The first measurement, for the RIR figure: its RIRs, the arrivals the frontend detected
+    (per wall observation, per microphone) and the true first-order arrivals (None without a
+    room), all in samples."""
+
+    fs: float  # Hz
+    rirs: NDArray[np.float64]  # (M, N)
+    detected: NDArray[np.float64]  # (K, M)
+    true: NDArray[np.float64] | None  # (W, M)
+
+
+@dataclass(frozen=True)
 class ExplorationResult:
     """One run: its settings, the truth, every backend's estimates and scores, its timings."""
 
@@ -53,6 +65,7 @@ class ExplorationResult:
     timings: StepTimings
     wall_time_s: float
     dataset: dict[str, Any] | None = None  # what a replayed dataset held (evaluate)
+    first_step: FirstStep | None = None
 
     @property
     def steps(self) -> int:

@@ -73,7 +73,7 @@ def test_evaluate_replays_the_recording_as_explore_ran_it(recorded):
     assert replayed["planner"]["collisions"] is None
     assert replayed["planner"]["perimeter_coverage"] == explored["planner"]["perimeter_coverage"]
     assert replayed["dataset"]["odometry"] == "recorded" and replayed["dataset"]["written_by_acoustic_slam"]
-    for figure in ("map.png", "map_steps.png", "map.ply"):
+    for figure in ("map.png", "map_steps.png", "rir.png", "map.ply"):
         assert (out / figure).stat().st_size > 0
 
 

@@ -46,7 +46,7 @@ def test_factor_graph_maps_the_small_room(small_run):
 
 def test_files_are_written_and_trajectories_are_tum(small_run):
     out, _ = small_run
-    for name in ("map.png", "map_steps.png", "map.ply", "trajectory_truth.tum", "trajectory_factor_graph.tum"):
+    for name in ("map.png", "map_steps.png", "rir.png", "map.ply", "trajectory_truth.tum", "trajectory_factor_graph.tum"):
         assert (out / name).stat().st_size > 0
     import open3d  # an independent reader of the PLY
 
@@ -132,3 +132,18 @@ def test_a_robot_that_hears_nothing_turns_away_from_what_it_bumps_into():
     report = run_exploration(Settings(scenario)).report()
     assert report["backends"]["factor_graph"]["walls_found"] == 0
     assert report["planner"]["collisions"] <= 10  # 122 before
+
+
+def test_the_rir_figures_true_arrivals_are_the_simulators_first_order_images():
+    """first_order_delays against the image sources of sim (order 1: one per wall)."""
+    from evaluation.explore import first_order_delays
+    from frontend.array import DEFAULT_ARRAY
+    from sim import Pose, ShoeboxRoom, image_sources, transducers
+
+    room, pose = ShoeboxRoom([6.0, 5.0, 3.0]), Pose(1.7, 1.2, 1.1, 0.7)
+    body = transducers(pose, DEFAULT_ARRAY)
+    images = image_sources(room, body.source, 1)
+    first = images.orders == 1
+    expected = np.sort(images.distances_to(body.microphones)[:, first] * DEFAULT_ARRAY.fs / DEFAULT_ARRAY.c, axis=1)
+    ours = first_order_delays(room.planes, np.array([pose.x, pose.y, pose.z, pose.heading]), DEFAULT_ARRAY)
+    np.testing.assert_allclose(np.sort(ours.T, axis=1), expected, atol=1e-9)

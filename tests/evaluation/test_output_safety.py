@@ -255,7 +255,7 @@ def test_runs_that_map_nothing_still_report_everything(explore_command, tmp_path
             assert scores["map_rms_m"] is None and scores["wall_offset_rmse_m"] is None
     from matplotlib.image import imread
 
-    for figure in ("map.png", "map_steps.png"):
+    for figure in ("map.png", "map_steps.png", "rir.png"):
         pixels = imread(out / figure)
         assert pixels.ndim == 3 and np.ptp(pixels) > 0  # decodes, and is not blank
     import open3d
