@@ -53,10 +53,29 @@ def plot_map(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[
         colour = COLOURS.get(run.name, "tab:gray")
         axes.scatter(points[:, 0], points[:, 1], s=3, color=colour, zorder=2 + layer, label=f"{run.name} map")
         axes.plot(run.poses[:, 0], run.poses[:, 1], color=colour, linewidth=0.8, alpha=0.7, zorder=2 + layer, label=f"{run.name} path")
+        _walls(axes, run.walls, colour, run.name)
+    if dimensions is None:  # no room to frame the map: the paths and points do
+        axes.autoscale(enable=False)
     axes.legend(loc="center", fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=150)
     plt.close(figure)
+
+
+def _walls(axes, planes: NDArray[np.float64], colour: str, name: str) -> None:
+    """A backend's vertical wall planes (world frame) as dashed lines across the view."""
+    vertical = planes[np.abs(planes[:, 2]) < 0.3] if planes.size else np.zeros((0, 4))
+    xlim, ylim = axes.get_xlim(), axes.get_ylim()
+    reach = 2.0 * (abs(xlim[1] - xlim[0]) + abs(ylim[1] - ylim[0]))
+    for index, (nx, ny, _, d) in enumerate(vertical):
+        norm2 = nx * nx + ny * ny
+        foot = np.array([-d * nx, -d * ny]) / norm2  # the wall's point nearest the origin
+        along = np.array([-ny, nx]) / np.sqrt(norm2)
+        ends = np.array([foot - reach * along, foot + reach * along])
+        axes.plot(ends[:, 0], ends[:, 1], color=colour, linewidth=0.9, linestyle="--", alpha=0.8,
+                  label=f"{name} walls" if index == 0 else None)
+    axes.set_xlim(xlim)
+    axes.set_ylim(ylim)
 
 
 def plot_map_steps(path: Path, dimensions: NDArray[np.float64] | None, run: BackendRun) -> None:
