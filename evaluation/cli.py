@@ -98,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     explore.add_argument("--config", type=Path, default=None, metavar="FILE",
                          help="settings file: a partial TOML tree (see 'acoustic-slam config') or an earlier report.json")
     explore.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<timestamp>)")
+    explore.add_argument("--animate", action="store_true", help="also write exploration.gif: the map growing")
     record = commands.add_parser("record", help="simulate a run and save every measurement as a SOFA dataset")
     _add_setting_flags(record)
     record.add_argument("--config", type=Path, default=None, metavar="FILE", help="settings file (see explore)")
@@ -207,7 +208,7 @@ def _explore(args: argparse.Namespace) -> int:
     out = args.out or default_out_dir()
     progress, close = _progress_bar(settings.scenario.steps, "exploring")
     try:
-        result = explore(settings, out, progress=progress)
+        result = explore(settings, out, progress=progress, animate=args.animate)
     finally:
         close()
     print(_table(result.report()))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from evaluation.figures import plot_map, plot_map_steps, plot_rir, write_ply
+from evaluation.figures import animate_exploration, plot_map, plot_map_steps, plot_rir, write_ply
 from evaluation.output import output_directory
 from evaluation.result import BackendRun, ExplorationResult, FirstStep, PlannerScores
 from evaluation.scoring import min_clearance, perimeter_coverage, place_points, score_backend
@@ -168,14 +168,18 @@ def write_tum(path: Path, poses: NDArray[np.float64]) -> None:
             out.write(f"{step:.1f} {x:.9f} {y:.9f} {z:.9f} 0 0 {np.sin(heading / 2):.9f} {np.cos(heading / 2):.9f}\n")
 
 
-def explore(settings: Settings, out: Path, progress: Callable[[int], None] | None = None) -> ExplorationResult:
+def explore(settings: Settings, out: Path, progress: Callable[[int], None] | None = None,
+            animate: bool = False) -> ExplorationResult:
     """Run the scenario and write its results to `out` (see `evaluation.output`: a new or
     empty directory, or an earlier output of this program; written whole or not at all).
-    `out` is checked before the run, so a refused directory costs no time."""
+    `out` is checked before the run, so a refused directory costs no time. `animate` also
+    writes exploration.gif."""
     with output_directory(out, "explore") as staging:
         result = run_exploration(settings, progress)
         try:
             write_results(staging, result)
+            if animate:
+                animate_exploration(staging / "exploration.gif", result.room, result.truth, result.backends[0])
         except OSError as exc:
             raise AcousticSlamError(f"cannot write --out {out}: {exc.strerror or exc}") from None
     return result

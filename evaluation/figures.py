@@ -126,6 +126,51 @@ def plot_rir(path: Path, step: FirstStep) -> None:
     plt.close(figure)
 
 
+#: The animation shows at most this many frames (a frame every few steps) at this rate.
+MAX_FRAMES = 100
+FRAMES_PER_SECOND = 10
+
+
+def animate_exploration(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[np.float64],
+                        run: BackendRun) -> int:
+    """exploration.gif: the steering backend's map growing and the robot moving (true path
+    dashed, estimated path and map points in its colour), a frame every few steps. Returns
+    the number of frames."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    poses = run.poses
+    every = max(1, -(-poses.shape[0] // MAX_FRAMES))
+    steps = list(range(0, poses.shape[0], every))
+    if steps[-1] != poses.shape[0] - 1:
+        steps.append(poses.shape[0] - 1)
+    colour = COLOURS.get(run.name, "tab:gray")
+    points = place_points(run.pose_index, run.wall_points, poses)
+    figure, axes = plt.subplots(figsize=(5, 5))
+    _room(axes, dimensions)
+    if dimensions is None:
+        margin = 1.0
+        axes.set_xlim(poses[:, 0].min() - margin, poses[:, 0].max() + margin)
+        axes.set_ylim(poses[:, 1].min() - margin, poses[:, 1].max() + margin)
+    cloud = axes.scatter([], [], s=3, color=colour)
+    true_path, = axes.plot([], [], color="black", linestyle="--", linewidth=0.8)
+    path_line, = axes.plot([], [], color=colour, linewidth=1.0)
+    robot, = axes.plot([], [], marker="o", color=colour)
+    title = axes.set_title("")
+
+    def frame(step: int):
+        seen = _seen_from_above(points[run.pose_index <= step], truth[0, 2])
+        cloud.set_offsets(seen[:, :2] if seen.size else np.zeros((0, 2)))
+        true_path.set_data(truth[: step + 1, 0], truth[: step + 1, 1])
+        path_line.set_data(poses[: step + 1, 0], poses[: step + 1, 1])
+        robot.set_data([poses[step, 0]], [poses[step, 1]])
+        title.set_text(f"{run.name}: step {step}")
+        return cloud, true_path, path_line, robot, title
+
+    FuncAnimation(figure, frame, frames=steps, blit=False).save(path, writer=PillowWriter(fps=FRAMES_PER_SECOND))
+    plt.close(figure)
+    return len(steps)
+
+
 def write_ply(path: Path, points: NDArray[np.float64]) -> None:
     """The map points as an ASCII PLY point cloud (x, y, z in metres, double precision).
 

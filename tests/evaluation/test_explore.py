@@ -147,3 +147,16 @@ def test_the_rir_figures_true_arrivals_are_the_simulators_first_order_images():
     expected = np.sort(images.distances_to(body.microphones)[:, first] * DEFAULT_ARRAY.fs / DEFAULT_ARRAY.c, axis=1)
     ours = first_order_delays(room.planes, np.array([pose.x, pose.y, pose.z, pose.heading]), DEFAULT_ARRAY)
     np.testing.assert_allclose(np.sort(ours.T, axis=1), expected, atol=1e-9)
+
+
+def test_animate_writes_a_gif_with_a_frame_every_few_steps(tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "animated"
+    assert main(["explore", "--room", "5,4,3", "--start", "1.5,1.5,1.2", "--steps", "30", "--animate",
+                 "--backend", "factor-graph", "--out", str(out)]) == 0
+    with Image.open(out / "exploration.gif") as gif:
+        assert gif.n_frames == 31  # 31 poses: a frame each (at most 100 frames, every few steps beyond)
+        gif.seek(gif.n_frames - 1)
+        last = np.asarray(gif.convert("L"))
+    assert last.std() > 0  # not blank
