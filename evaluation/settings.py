@@ -10,7 +10,6 @@ repeated from its report alone. The model is KISS-ICP's `config/` package.
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import json
 import tomllib
@@ -295,10 +294,3 @@ def _convert(value: Any, kind: Any, key: str) -> Any:
             raise AcousticSlamError(f"{key} must be a string, got {value!r}")
         return value
     raise TypeError(f"no conversion for {key}: {kind!r}")  # a field type this module does not know: a bug
-
-
-def field_of(key: str) -> dataclasses.Field:
-    """The dataclass field behind a dotted key (for its doc and default)."""
-    section, _, name = key.partition(".")
-    kind = typing.get_type_hints(Settings)[section]
-    return next(f for f in fields(kind) if f.name == name)
