@@ -20,11 +20,6 @@ from typing import Any, NoReturn
 from evaluation.version import package_version
 from frontend.errors import AcousticSlamError
 
-NOT_BUILT = {
-    "reproduce": "the thesis tables side by side",
-}
-#: Exit status of a sub-command that is not built yet.
-NOT_BUILT_STATUS = 3
 
 
 class _Parser(argparse.ArgumentParser):
@@ -133,9 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_setting_flags(sweep, skip=("--snr-db", "--odometry-noise", "--seed"))
     sweep.add_argument("--config", type=Path, default=None, metavar="FILE", help="settings file (see explore)")
     sweep.add_argument("--out", type=Path, required=True, help="the sweep's directory (rerun it to resume)")
+    reproduce = commands.add_parser("reproduce", help="the thesis's Tables 4.1-4.4 and 5.1 beside this project's figures")
+    reproduce.add_argument("--table", dest="tables", action="append", default=None, metavar="T",
+                           help="4.1, 4.2, 4.3, 4.4 or 5.1 (repeatable; default: all)")
+    reproduce.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<timestamp>)")
     commands.add_parser("config", help="print every setting's default as commented TOML")
-    for name, what in NOT_BUILT.items():
-        commands.add_parser(name, help=f"{what} [not built yet]")
     return parser
 
 
@@ -216,6 +213,29 @@ def _explore(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config(args: argparse.Namespace) -> int:
+    from evaluation.settings import to_toml
+
+    print(to_toml(), end="")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from evaluation.explore import default_out_dir
+    from evaluation.reproduce import TABLES, format_tables, progress_steps, write_reproduction
+
+    tables = tuple(args.tables or TABLES)
+    out = args.out or default_out_dir()
+    progress, close = _progress_bar(progress_steps(tables), "reproducing")
+    try:
+        rows = write_reproduction(out, tables, progress=progress)
+    finally:
+        close()
+    print(format_tables(rows))
+    print(f"wrote {out / 'reproduce.json'}, {out / 'figure_4_16.png'}")
+    return 0
+
+
 def _sweep(args: argparse.Namespace) -> int:
     from evaluation.sweep import SweepGrid, parse_values, plan_tasks, run_sweep
 
@@ -286,16 +306,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        if args.command in ("explore", "record", "evaluate", "sweep"):
-            return {"explore": _explore, "record": _record, "evaluate": _evaluate, "sweep": _sweep}[args.command](args)
-        if args.command == "config":
-            from evaluation.settings import to_toml
-
-            print(to_toml(), end="")
-            return 0
-        print(f"acoustic-slam: {args.command}: {NOT_BUILT[args.command]} is not built yet; README.md says what exists",
-              file=sys.stderr)
-        return NOT_BUILT_STATUS
+        commands = {"explore": _explore, "record": _record, "evaluate": _evaluate, "sweep": _sweep,
+                    "reproduce": _reproduce, "config": _config}
+        return commands[args.command](args)  # argparse accepts these commands only
     except AcousticSlamError as exc:
         print(f"acoustic-slam: error: {exc}", file=sys.stderr)
         return 2

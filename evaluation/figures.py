@@ -17,6 +17,7 @@ from evaluation.scoring import place_points  # noqa: E402
 
 if TYPE_CHECKING:
     from evaluation.result import BackendRun, FirstStep
+    from evaluation.thesis_tables import PeakFit
 
 COLOURS = {"factor_graph": "tab:blue", "ekf": "tab:green", "dead_reckoning": "tab:red"}
 #: The thesis's Figures 4.2-4.8 show the map after these many steps.
@@ -181,3 +182,23 @@ def write_ply(path: Path, points: NDArray[np.float64]) -> None:
     header = ("ply\nformat ascii 1.0\ncomment acoustic-slam map points (m)\n"
               f"element vertex {xyz.shape[0]}\nproperty double x\nproperty double y\nproperty double z\nend_header")
     np.savetxt(path, xyz, fmt="%.9f", header=header, comments="")
+
+
+def plot_peak_fits(path: Path, quadratic: PeakFit, default: PeakFit) -> None:
+    """figure_4_16.png: one echo timed by the thesis's parabola and by this project's pulse
+    fit, with the true arrival (as thesis Figure 4.16)."""
+    figure, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=False)
+    for ax, fit, name, colour in ((axes[0], quadratic, "thesis: quadratic fit", "tab:red"),
+                                  (axes[1], default, "this project: pulse fit", "tab:blue")):
+        ax.stem(fit.samples, fit.values, linefmt="k-", markerfmt="ko", basefmt=" ")
+        ax.plot(fit.curve_samples, fit.curve, color=colour, linewidth=1.2, label=name)
+        ax.axvline(fit.true_time, color="tab:green", linewidth=1.0, label=f"true arrival {fit.true_time:.3f}")
+        ax.axvline(fit.estimate, color=colour, linestyle="--", linewidth=1.0,
+                   label=f"estimate {fit.estimate:.3f} ({fit.estimate - fit.true_time:+.1e})")
+        ax.set_xlabel("sample")
+        ax.set_title(name, fontsize=9)
+        ax.legend(fontsize=7, loc="upper left")
+    axes[0].set_ylabel("RIR (direct sound = 1)")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)

@@ -64,7 +64,7 @@ class Scenario:
         (1.5, 1.5, 5.0), "start of the array's base centre (m, from a room corner)", flag="--start"
     )
     heading_deg: float = setting(0.0, "start heading from +x (degrees)", flag="--heading")
-    steps: int = setting(1000, "measure-and-move steps", low=1, flag="--steps")
+    steps: int = setting(1000, "moves (steps + 1 measurements; 0: one measurement where the robot starts)", low=0, flag="--steps")
     excitation: Excitation = setting(
         Excitation.MLS, "played signal: 'mls' (a maximum length sequence) or 'ideal' (the true RIRs)", flag="--excitation"
     )

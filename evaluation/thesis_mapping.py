@@ -19,6 +19,7 @@ its distance to the nearest wall of the room.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,12 +97,18 @@ def rounded_rir(microphone: NDArray[np.float64], source: NDArray[np.float64]) ->
 def mls_rir(h: NDArray[np.float64], sequence: NDArray[np.float64]) -> NDArray[np.float64]:
     """do_mls_rir (A.4): three periods through conv, the first 3N samples circularly
     cross-correlated with the three periods (fcxcorr), the second period kept, normalised to
-    its maximum. The circular correlation over 3N with a sequence of period N equals the one
-    over N of the response folded onto one period, computed so."""
+    its maximum.
+
+    Computed on one period, exactly: a correlation over 3N with a sequence of period N is the
+    one over N of the response folded onto one period, and (the RIR being shorter than N) the
+    three periods of the response are the first period's linear convolution `y[:N]` and twice
+    the steady state `y[:N] + y[N:]` (the tail wrapped round)."""
     n = sequence.size
-    periodic = np.tile(sequence, MLS_PERIODS)
-    response = fftconvolve(h, periodic)[: periodic.size]
-    folded = response.reshape(MLS_PERIODS, n).sum(axis=0)
+    if h.size >= n:
+        raise ValueError(f"an RIR of {h.size} samples does not fit an MLS period of {n}")
+    y = fftconvolve(h, sequence)
+    folded = MLS_PERIODS * y[:n]
+    folded[: y.size - n] += (MLS_PERIODS - 1) * y[n:]
     correlation = np.fft.irfft(np.fft.rfft(folded) * np.conj(np.fft.rfft(sequence)), n=n)
     # fcxcorr's lags len+1 .. 2 len (1-based) are lags 0 .. N-1 of the period-N correlation
     return correlation / np.max(correlation)
@@ -192,7 +199,7 @@ class MappingRun:
     true_distances: NDArray[np.float64]
     poses: NDArray[np.float64]
 
-    def after(self, timesteps: int) -> dict[str, float | int]:
+    def after(self, timesteps: int) -> dict[str, float | int | None]:
         """The run cut after `timesteps`: the thesis's average error, the true RMS, samples."""
         n = int(np.sum(self.counts[:timesteps]))
         errors = self.true_distances[:n]
@@ -204,14 +211,15 @@ class MappingRun:
         }
 
 
-def appendix_run(timesteps: int, excitation: str) -> MappingRun:
+def appendix_run(timesteps: int, excitation: str, progress: Callable[[int], None] | None = None) -> MappingRun:
     """Appendix A.1's loop for `timesteps` iterations, "ideal" or "mls". Shorter runs are
-    its prefixes (the run does not depend on how long it will be)."""
+    its prefixes (the run does not depend on how long it will be). `progress` is called with
+    each timestep's index."""
     sequence = mls(MLS_ORDER) if excitation == "mls" else None
     threshold = MLS_THRESHOLD if sequence is not None else IDEAL_THRESHOLD
     controller = _Controller()
     squared, counts, distances, poses = [], [], [], []
-    for _ in range(timesteps):
+    for step in range(timesteps):
         x, y, angle = controller.world
         source = appendix_source(x, y, angle)
         rirs = [rounded_rir(microphone, source) for microphone in appendix_microphones(x, y, angle)]
@@ -223,4 +231,6 @@ def appendix_run(timesteps: int, excitation: str) -> MappingRun:
         distances.append(true_distances(walls, x, y, angle))
         poses.append((x, y, angle))
         controller.update(walls)
+        if progress is not None:
+            progress(step)
     return MappingRun(np.array(squared), np.array(counts, dtype=np.int64), np.concatenate(distances), np.array(poses))

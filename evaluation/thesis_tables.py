@@ -193,3 +193,58 @@ def table_4_4() -> list[dict]:
             rows.append(TimingRow(n, method, THESIS_TABLE_4_4[(n, method)], calc_error(raw, timed), timed.size))
         rows.append(TimingRow(n, "default", None, *default_timing_error(n, "mls")))
     return [asdict(row) for row in rows]
+
+
+@dataclass(frozen=True)
+class PeakFit:
+    """One echo's samples and how a peak picker timed it (for Figure 4.16).
+
+    `curve` is the fitted model sampled on `curve_samples`; all times in samples."""
+
+    samples: NDArray[np.float64]  # (S,) sample indices shown
+    values: NDArray[np.float64]  # (S,) the RIR there
+    true_time: float
+    estimate: float
+    curve_samples: NDArray[np.float64]
+    curve: NDArray[np.float64]
+
+
+#: Figure 4.16 shows this arrival of Table 4.3's room (n = 1): the first echo after the direct sound.
+FIGURE_ARRIVAL = 1
+
+
+def figure_4_16_fits() -> tuple[PeakFit, PeakFit]:
+    """The quadratic fit (thesis mode: appendix B's sinc_interp RIR, find_one_peak's samples,
+    the least-squares parabola) and this project's pulse fit (the simulator's Peterson RIR),
+    on the same echo of Table 4.3's room. Times are 0-based samples in both."""
+    amplitudes, raw = thesis_peak_list(1)
+    samp_h = sinc_interp(amplitudes, raw)
+    true_time = float(raw[FIGURE_ARRIVAL] - 1.0)  # 1-based in appendix B
+    # find_one_peak takes the strongest peak first: walk it until it returns this echo's samples
+    current, indices = samp_h, None
+    while True:
+        current, found = find_one_peak(current)
+        if found is None:
+            raise RuntimeError("the figure's echo was not found")  # the room is fixed: cannot happen
+        if abs(found[0] + quadratic_vertex(samp_h[found - 1]) - raw[FIGURE_ARRIVAL]) < PAIRING_SAMPLES:
+            indices = found - 1
+            break
+    window = np.arange(int(true_time) - 4, int(true_time) + 6)
+    coefficients = np.polyfit(indices.astype(np.float64), samp_h[indices], 2)
+    fine = np.linspace(indices[0] - 0.5, indices[-1] + 0.5, 200)
+    quadratic = PeakFit(window.astype(np.float64), samp_h[window], true_time, float(-coefficients[1] / (2 * coefficients[0])),
+                        fine, np.asarray(np.polyval(coefficients, fine), dtype=np.float64))
+
+    from frontend.pulse import sinc_and_slope
+
+    response = room_response(ShoeboxRoom(ROOM, REFLECTION), SOURCE, [RECEIVER], fs=FS, c=C, n=1, pulse=Pulse.PETERSON)
+    rir = response.rirs[0]
+    peaks = find_peaks(rir, PeakMethod.DEFAULT, start=3, threshold=PEAK_THRESHOLD * float(np.max(rir)))
+    truth = float(np.unique(response.delays_samples[0])[FIGURE_ARRIVAL])
+    which = int(np.argmin(np.abs(peaks.delays_samples - truth)))
+    tau, amplitude = float(peaks.delays_samples[which]), float(peaks.amplitudes[which])
+    window = np.arange(int(truth) - 4, int(truth) + 6)
+    fine = np.linspace(window[0], window[-1], 400)
+    assert peaks.bandwidth is not None  # the default method always fits one
+    pulse = amplitude * sinc_and_slope(fine - tau, peaks.bandwidth)[0]
+    return quadratic, PeakFit(window.astype(np.float64), rir[window], truth, tau, fine, pulse)

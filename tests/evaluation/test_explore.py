@@ -91,7 +91,7 @@ def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
         (["--start", "11,1,1"], "outside the room"),
         (["--room", "5,5,3"], "--start defaults to"),
         (["--room", "a,b"], "comma-separated"),
-        (["--steps", "0"], "--steps"),
+        (["--steps", "-1"], "--steps"),
         (["--snr-db", "nan"], "--snr-db (scenario.snr_db) must be a finite number"),
     ],
 )
@@ -106,11 +106,6 @@ def test_bad_input_is_one_line_and_exit_status_2(tmp_path, arguments, message):
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
     assert not out.exists()
     assert not list(tmp_path.glob(".acoustic-slam-*"))
-
-
-def test_unbuilt_commands_say_so_and_fail(capsys):
-    assert main(["reproduce"]) != 0
-    assert "not built yet" in capsys.readouterr().err
 
 
 def test_a_wall_the_robot_starts_near_is_mapped_before_it_gets_there():
