@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from evaluation.figures import animate_exploration, plot_map, plot_map_steps, plot_rir, write_ply
+from evaluation.figures import animate_exploration, plot_map, plot_map_steps, plot_rir
+from evaluation.map_export import write_map_ply
 from evaluation.output import output_directory
 from evaluation.result import BackendRun, ExplorationResult, FirstStep, PlannerScores
 from evaluation.scoring import min_clearance, perimeter_coverage, place_points, score_backend
@@ -124,7 +125,7 @@ def run_world(
         poses = backend.poses()
         pose_index, wall_points = backend.accepted
         scores = score_backend(pose_index, wall_points, poses, backend.walls(), true_poses, planes)
-        runs.append(BackendRun(backend.name, poses, pose_index, wall_points, backend.walls(), scores))
+        runs.append(BackendRun(backend.name, poses, pose_index, wall_points, backend.walls(), scores, backend.wall_sigmas()))
     planner = PlannerScores(
         None if room is None else min_clearance(room, true_poses[:, :2]), collisions(),
         None if room is None else perimeter_coverage(room, true_poses[:, :2]),
@@ -196,7 +197,9 @@ def write_results(directory: Path, result: ExplorationResult) -> None:
     plot_map_steps(directory / "map_steps.png", result.room, primary)
     if result.first_step is not None:
         plot_rir(directory / "rir.png", result.first_step)
-    write_ply(directory / "map.ply", place_points(primary.pose_index, primary.wall_points, primary.poses))
+    inside = np.mean(result.truth[:, :3], axis=0)  # the path's centre lies in the room
+    write_map_ply(directory / "map.ply", place_points(primary.pose_index, primary.wall_points, primary.poses),
+                  primary.patches(inside))
 
 
 def default_out_dir() -> Path:

@@ -45,7 +45,7 @@ def _seen_from_above(points: NDArray[np.float64], height: float) -> NDArray[np.f
 
 def plot_map(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[np.float64], runs: Sequence[BackendRun]) -> None:
     """Map points and trajectories of every backend over the true room, from above."""
-    figure, axes = plt.subplots(figsize=(6, 6))
+    figure, axes = plt.subplots(figsize=(8.5, 6))
     _room(axes, dimensions)
     axes.plot(truth[:, 0], truth[:, 1], color="black", linestyle="--", linewidth=0.8, label="true path")
     # the first run (the one that steered) is drawn last, on top of the others
@@ -54,29 +54,31 @@ def plot_map(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[
         colour = COLOURS.get(run.name, "tab:gray")
         axes.scatter(points[:, 0], points[:, 1], s=3, color=colour, zorder=2 + layer, label=f"{run.name} map")
         axes.plot(run.poses[:, 0], run.poses[:, 1], color=colour, linewidth=0.8, alpha=0.7, zorder=2 + layer, label=f"{run.name} path")
-        _walls(axes, run.walls, colour, run.name)
+        _walls(axes, run, colour)
     if dimensions is None:  # no room to frame the map: the paths and points do
         axes.autoscale(enable=False)
-    axes.legend(loc="center", fontsize=8)
+    axes.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=150)
     plt.close(figure)
 
 
-def _walls(axes, planes: NDArray[np.float64], colour: str, name: str) -> None:
-    """A backend's vertical wall planes (world frame) as dashed lines across the view."""
-    vertical = planes[np.abs(planes[:, 2]) < 0.3] if planes.size else np.zeros((0, 4))
-    xlim, ylim = axes.get_xlim(), axes.get_ylim()
-    reach = 2.0 * (abs(xlim[1] - xlim[0]) + abs(ylim[1] - ylim[0]))
-    for index, (nx, ny, _, d) in enumerate(vertical):
-        norm2 = nx * nx + ny * ny
-        foot = np.array([-d * nx, -d * ny]) / norm2  # the wall's point nearest the origin
-        along = np.array([-ny, nx]) / np.sqrt(norm2)
-        ends = np.array([foot - reach * along, foot + reach * along])
-        axes.plot(ends[:, 0], ends[:, 1], color=colour, linewidth=0.9, linestyle="--", alpha=0.8,
-                  label=f"{name} walls" if index == 0 else None)
-    axes.set_xlim(xlim)
-    axes.set_ylim(ylim)
+def _walls(axes, run: BackendRun, colour: str) -> None:
+    """A backend's vertical walls as segments where they were heard, each with a band of
+    +-2 standard deviations of its offset (too narrow to see when the map is good)."""
+    drawn = False
+    for patch in run.patches() if run.walls.size else []:
+        segment = patch.segment
+        if segment is None:
+            continue
+        axes.plot(segment[:, 0], segment[:, 1], color=colour, linewidth=2.0, alpha=0.9, solid_capstyle="butt",
+                  label=None if drawn else f"{run.name} walls")
+        drawn = True
+        sigma = patch.sigma[0]
+        if np.isfinite(sigma) and sigma > 0:
+            normal = patch.plane[:2] / np.linalg.norm(patch.plane[:2])
+            band = np.vstack([segment + 2 * sigma * normal, segment[::-1] - 2 * sigma * normal])
+            axes.fill(band[:, 0], band[:, 1], color=colour, alpha=0.25, linewidth=0)
 
 
 def plot_map_steps(path: Path, dimensions: NDArray[np.float64] | None, run: BackendRun) -> None:
@@ -170,18 +172,6 @@ def animate_exploration(path: Path, dimensions: NDArray[np.float64] | None, trut
     FuncAnimation(figure, frame, frames=steps, blit=False).save(path, writer=PillowWriter(fps=FRAMES_PER_SECOND))
     plt.close(figure)
     return len(steps)
-
-
-def write_ply(path: Path, points: NDArray[np.float64]) -> None:
-    """The map points as an ASCII PLY point cloud (x, y, z in metres, double precision).
-
-    Written with numpy rather than open3d: importing open3d costs some 160 MB resident, a
-    third of a long run's memory budget, for a text header and a row per point. The file is
-    read back by open3d in the tests. A map without points is the valid PLY of no vertices."""
-    xyz = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    header = ("ply\nformat ascii 1.0\ncomment acoustic-slam map points (m)\n"
-              f"element vertex {xyz.shape[0]}\nproperty double x\nproperty double y\nproperty double z\nend_header")
-    np.savetxt(path, xyz, fmt="%.9f", header=header, comments="")
 
 
 def plot_peak_fits(path: Path, quadratic: PeakFit, default: PeakFit) -> None:

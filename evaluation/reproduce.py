@@ -205,13 +205,16 @@ COLUMNS["table_4_2"] = COLUMNS["table_4_1"]
 COLUMNS["table_4_4"] = COLUMNS["table_4_3"]
 
 
-def format_tables(rows: dict[str, list[dict[str, Any]]]) -> str:
-    """The tables as aligned plain text, one after the other."""
+def format_tables(rows: dict[str, list[dict[str, Any]]], markdown: bool = False) -> str:
+    """The tables as aligned plain text (or Markdown), one after the other."""
     blocks = []
     for key, table in rows.items():
         header = [title for _, title in COLUMNS[key]]
         body = [[_cell(row[field], 3 if "ratio" in field else 4) for field, _ in COLUMNS[key]] for row in table]
-        widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
-        lines = [TITLES[key]] + ["  ".join(cell.rjust(w) for cell, w in zip(r, widths)) for r in [header, *body]]
+        if markdown:
+            lines = [f"**{TITLES[key]}**", ""] + ["| " + " | ".join(r) + " |" for r in [header, ["---"] * len(header), *body]]
+        else:
+            widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
+            lines = [TITLES[key]] + ["  ".join(cell.rjust(w) for cell, w in zip(r, widths)) for r in [header, *body]]
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)

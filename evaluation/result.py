@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from evaluation.scoring import BackendScores, timing_summary
+from evaluation.map_export import WallPatch, ransac_planes, wall_patches
+from evaluation.scoring import BackendScores, place_points, timing_summary
 from evaluation.settings import Settings, to_dict
 from slam.loop import StepTimings
 
@@ -29,6 +30,19 @@ class BackendRun:
     wall_points: NDArray[np.float64]  # (P, 3): map points, robot frame
     walls: NDArray[np.float64]  # (W, 4): estimated planes, world frame
     scores: BackendScores
+    wall_sigmas: NDArray[np.float64] | None = None  # (W, 2): std of offset (m), normal angle (rad)
+
+    def patches(self, inside: NDArray[np.float64] | None = None) -> list[WallPatch]:
+        """The estimated planes cut to where they were heard; for a backend of points only,
+        the planes open3d's RANSAC finds in them (normals towards `inside`, else the points'
+        centre)."""
+        points = place_points(self.pose_index, self.wall_points, self.poses)
+        if self.walls.size:
+            return wall_patches(points, self.walls, self.wall_sigmas)
+        if not points.size:
+            return []
+        centre = np.mean(points, axis=0) if inside is None else inside
+        return wall_patches(points, ransac_planes(points, centre))
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,11 @@ class Backend(Protocol):
         that keeps points only."""
         ...
 
+    def wall_sigmas(self) -> NDArray[np.float64]:
+        """Standard deviations of each wall of `walls()`, rows (offset m, normal angle rad),
+        from the estimator's own covariance."""
+        ...
+
 
 def make_backend(
     kind: BackendKind,

@@ -55,3 +55,7 @@ class DeadReckoningBackend:
     def walls(self) -> NDArray[np.float64]:
         """Dead reckoning keeps points, not planes."""
         return np.zeros((0, 4))
+
+    def wall_sigmas(self) -> NDArray[np.float64]:
+        """No planes, no uncertainty."""
+        return np.zeros((0, 2))

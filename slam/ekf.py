@@ -243,3 +243,8 @@ class EkfBackend:
         """The walls in the state, world frame, rows (nx, ny, nz, d)."""
         x = self._filter.x[3:, 0].reshape(-1, 2)
         return np.column_stack([np.cos(x[:, 0]), np.sin(x[:, 0]), np.zeros(len(x)), x[:, 1]])
+
+    def wall_sigmas(self) -> NDArray[np.float64]:
+        """Each wall's standard deviations from the filter's covariance, rows (offset m, angle rad)."""
+        variances = np.diag(self._filter.P)[3:].reshape(-1, 2)
+        return np.sqrt(variances[:, ::-1])

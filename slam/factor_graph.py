@@ -223,6 +223,15 @@ class FactorGraphBackend:
         """Confirmed wall planes, world frame, rows (nx, ny, nz, d)."""
         return np.array([plane.planeCoefficients() for plane in self._planes.values()]).reshape(-1, 4)
 
+    def wall_sigmas(self) -> NDArray[np.float64]:
+        """Each confirmed wall's marginal standard deviations, rows (offset m, normal angle rad):
+        the plane's tangent space is the normal's two angles and the offset."""
+        rows = []
+        for key in self._planes:
+            covariance = self._solver.covariance(L(key))
+            rows.append((np.sqrt(covariance[2, 2]), np.sqrt(np.max(np.linalg.eigvalsh(covariance[:2, :2])))))
+        return np.array(rows, dtype=np.float64).reshape(-1, 2)
+
     def current_pose(self) -> NDArray[np.float64]:
         """The current pose estimate (x, y, z, heading)."""
         pose = self._poses[self._step]

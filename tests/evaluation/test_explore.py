@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from evaluation.cli import main
+from sim import ShoeboxRoom
 from evaluation.explore import explore, run_exploration
 from evaluation.settings import Scenario, Settings
 
@@ -48,14 +49,46 @@ def test_files_are_written_and_trajectories_are_tum(small_run):
     out, _ = small_run
     for name in ("map.png", "map_steps.png", "rir.png", "map.ply", "trajectory_truth.tum", "trajectory_factor_graph.tum"):
         assert (out / name).stat().st_size > 0
-    import open3d  # an independent reader of the PLY
-
-    cloud = np.asarray(open3d.io.read_point_cloud(str(out / "map.ply")).points)
     report = json.loads((out / "report.json").read_text())
-    assert cloud.shape == (report["backends"]["factor_graph"]["reflector_points"], 3) and np.all(np.isfinite(cloud))
+    points, mesh = read_map_ply(out / "map.ply")
+    assert points.shape == (report["backends"]["factor_graph"]["reflector_points"], 3) and np.all(np.isfinite(points))
+    # the planes: a patch (two triangles) per mapped plane, lying on the plane and spanning its points
+    planes = report["backends"]["factor_graph"]["walls"]
+    assert len(mesh.triangles) == 2 * len(planes) == 12
+    corners = np.asarray(mesh.vertices)[points.shape[0]:]
+    for patch in corners.reshape(-1, 4, 3):
+        normal = np.cross(patch[1] - patch[0], patch[3] - patch[0])
+        assert np.linalg.norm(normal) > 0.1  # a patch of real extent, not a sliver
     rows = np.loadtxt(out / "trajectory_truth.tum")
     assert rows.shape == (41, 8)
     np.testing.assert_allclose(np.linalg.norm(rows[:, 4:], axis=1), 1.0)
+
+
+def read_map_ply(path):
+    """open3d reads the PLY: the map points (vertices of kind 0) and the wall patches (mesh)."""
+    import open3d  # an independent reader of the PLY
+
+    cloud = open3d.t.io.read_point_cloud(str(path))
+    kind = cloud.point["kind"].numpy().reshape(-1) if "kind" in cloud.point else np.zeros(0)
+    points = cloud.point.positions.numpy()[kind == 0] if kind.size else np.zeros((0, 3))
+    return points, open3d.io.read_triangle_mesh(str(path))
+
+
+def test_dead_reckoning_map_gets_its_planes_from_ransac(tmp_path):
+    """A map of points only: its PLY carries the planes open3d's RANSAC finds, which lie near
+    the true walls of the thesis room."""
+    out = tmp_path / "dr"
+    assert main(["explore", "--steps", "60", "--backend", "dead-reckoning", "--excitation", "ideal", "--out", str(out)]) == 0
+    header, _, body = (out / "map.ply").read_text().partition("end_header\n")
+    count = int(header.split("element plane ")[1].split()[0])
+    assert count >= 2
+    planes = np.array([[float(v) for v in line.split()] for line in body.splitlines()[-count:]])
+    assert np.allclose(np.linalg.norm(planes[:, :3], axis=1), 1.0)
+    assert np.all(np.isnan(planes[:, 4:]))  # no estimator, no uncertainty
+    true_walls = ShoeboxRoom((10.0, 10.0, 10.0)).planes
+    for plane in planes:
+        closest = np.max(np.abs(true_walls[:, :3] @ plane[:3]))
+        assert closest > np.cos(np.deg2rad(5.0))
 
 
 @pytest.mark.parametrize("backend", ["factor_graph", "ekf", "dead_reckoning"])

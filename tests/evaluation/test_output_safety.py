@@ -262,8 +262,9 @@ def test_runs_that_map_nothing_still_report_everything(explore_command, tmp_path
 
     header = (out / "map.ply").read_text().split("end_header")[0]
     assert header.startswith("ply\nformat ascii 1.0") and "element vertex" in header
-    points = np.asarray(open3d.io.read_point_cloud(str(out / "map.ply")).points)
-    assert points.shape[0] == report["backends"]["factor_graph"]["reflector_points"]
+    cloud = open3d.t.io.read_point_cloud(str(out / "map.ply"))
+    kinds = cloud.point["kind"].numpy().reshape(-1) if "kind" in cloud.point else np.zeros(0)
+    assert int(np.sum(kinds == 0)) == report["backends"]["factor_graph"]["reflector_points"]
 
 
 def _start(command: list[str], out: Path) -> subprocess.Popen:

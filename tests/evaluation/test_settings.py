@@ -58,7 +58,7 @@ def test_a_partial_file_changes_only_its_keys(tmp_path):
         ("[scenario]\nstepz = 3\n", ["unknown setting scenario.stepz"]),
         ("[scenery]\nsteps = 3\n", ["unknown section [scenery]"]),
         ('[scenario]\nsteps = "many"\n', ["scenario.steps must be a whole number"]),
-        ("[scenario]\nsteps = 0\n", ["--steps (scenario.steps) must be", ">= 1", "got 0"]),
+        ("[scenario]\nsteps = -3\n", ["--steps (scenario.steps) must be", ">= 0", "got -3"]),
         ("[association]\nmin_confidence = 1.5\n", ["association.min_confidence", "<= 1"]),
         ("[scenario]\nroom = [1, 2]\n", ["scenario.room must be a list of 3 numbers"]),
         ('[frontend]\nmethod = "magic"\n', ["frontend.method must be one of thesis, default"]),
