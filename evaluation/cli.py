@@ -41,6 +41,12 @@ def _numbers(count: int, kind: type) -> Any:
     return parse
 
 
+def _corners(text: str) -> tuple[tuple[float, float], ...]:
+    """A floor plan "x1,y1;x2,y2;..." as pairs (at least three, checked by the room)."""
+    pair = _numbers(2, float)
+    return tuple(pair(corner) for corner in text.split(";") if corner.strip())
+
+
 def _shown(value: Any) -> str:
     if isinstance(value, enum.Enum):
         return str(value.value)
@@ -67,7 +73,9 @@ def _add_setting_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = 
             kind = arguments[0] if typing.get_origin(kind) is not tuple and arguments else kind
             options: dict[str, Any] = {"dest": f"{section.name}.{f.name}", "default": None,
                                        "help": f"{f.metadata['doc']} (default: {_shown(getattr(values, f.name))})"}
-            if typing.get_origin(kind) is tuple:
+            if typing.get_origin(kind) is tuple and typing.get_args(kind)[-1] is Ellipsis:  # x,y;x,y;...
+                options.update(type=_corners, metavar="X1,Y1;X2,Y2;...")
+            elif typing.get_origin(kind) is tuple:
                 element = typing.get_args(kind)[0]
                 options.update(type=_numbers(len(typing.get_args(kind)), element), metavar=_metavar(f.name, kind))
             elif isinstance(kind, type) and issubclass(kind, enum.Enum):

@@ -20,7 +20,8 @@ from evaluation.simulated_world import SimulatedWorld
 from frontend import impulse_responses, mls, observe_walls
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
-from sim import OdometryNoise, Pose, ShoeboxRoom
+from sim import OdometryNoise, PolygonRoom, Pose, ShoeboxRoom
+from sim.room import Room
 from sim.engines import AcousticEngine, BuiltinEngine, Engine, HybridEngine
 from slam.backends import make_backend
 from slam.geometry import PlanarMotion
@@ -30,13 +31,15 @@ from slam.loop import World, run_online
 def simulated_world(settings: Settings) -> tuple[SimulatedWorld, NDArray[np.float64] | None]:
     """The simulator of `settings.scenario`, and the excitation it plays (None: ideal)."""
     scenario = settings.scenario
-    room = ShoeboxRoom(scenario.room, scenario.wall_reflection)
+    room = scenario.world_room()
     start = Pose(*scenario.start, np.deg2rad(scenario.heading_deg))
     excitation = mls(scenario.mls_order) if scenario.excitation is Excitation.MLS else None
-    engine: AcousticEngine = BuiltinEngine(room, scenario.image_order)
-    if scenario.engine is Engine.PYROOMACOUSTICS:
-        engine = HybridEngine(scenario.room, 1.0 - scenario.wall_reflection**2, scenario.scattering,
-                              scenario.material, scenario.hybrid_order, scenario.rays)
+    engine: AcousticEngine
+    if isinstance(room, ShoeboxRoom) and scenario.engine is Engine.BUILTIN:
+        engine = BuiltinEngine(room, scenario.image_order)
+    else:  # the scenario has checked that a polygon comes with pyroomacoustics
+        engine = HybridEngine(room if isinstance(room, PolygonRoom) else scenario.room, 1.0 - scenario.wall_reflection**2,
+                              scenario.scattering, scenario.material, scenario.hybrid_order, scenario.rays)
     world = SimulatedWorld(
         room, start, DEFAULT_ARRAY, excitation=excitation, snr_db=scenario.snr_db,
         odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=np.random.default_rng(scenario.seed), engine=engine,
@@ -61,7 +64,7 @@ def run_exploration(settings: Settings, progress: Callable[[int], None] | None =
         Its `report()` is report.json.
     """
     world, excitation = simulated_world(settings)
-    return run_world(settings, world, settings.scenario.steps, DEFAULT_ARRAY, excitation, world.room.dimensions,
+    return run_world(settings, world, settings.scenario.steps, DEFAULT_ARRAY, excitation, world.room,
                      world.truth_array, lambda: world.collisions, progress)
 
 
@@ -71,7 +74,7 @@ def run_world(
     steps: int,
     array: ArrayGeometry,
     excitation: NDArray[np.float64] | None,
-    room: NDArray[np.float64] | None,
+    room: Room | None,
     truth: Callable[[], NDArray[np.float64]],
     collisions: Callable[[], int | None],
     progress: Callable[[int], None] | None = None,
@@ -90,9 +93,9 @@ def run_world(
         The robot's array as the world has it.
     excitation : (N,) array or None
         What the world's recordings must be deconvolved by (None: they are RIRs).
-    room : (3,) array or None
-        The shoebox, corner at the origin, for scoring walls and the planner (None: the
-        trajectories are scored and the walls are not).
+    room : ShoeboxRoom, PolygonRoom or None
+        The true room, for scoring walls and the planner (None: the trajectories are scored
+        and the walls are not).
     truth : callable
         The true poses (K, 4) once the run is over.
     collisions : callable
@@ -118,19 +121,19 @@ def run_world(
     rirs = impulse_responses(first.recording, excitation)
     heard = observe_walls(rirs, array.fs, array=array, c=array.c, settings=settings.frontend)
     step0 = FirstStep(array.fs, rirs, np.array([o.delays for o in heard]).reshape(-1, array.n_microphones),
-                      None if room is None else first_order_delays(ShoeboxRoom(room).planes, true_poses[0], array))
-    planes = None if room is None else ShoeboxRoom(room).planes
+                      None if room is None else first_order_delays(room.planes, true_poses[0], array))
     runs = []
     for backend in backends:
         poses = backend.poses()
         pose_index, wall_points = backend.accepted
-        scores = score_backend(pose_index, wall_points, poses, backend.walls(), true_poses, planes)
+        scores = score_backend(pose_index, wall_points, poses, backend.walls(), true_poses, room)
         runs.append(BackendRun(backend.name, poses, pose_index, wall_points, backend.walls(), scores, backend.wall_sigmas()))
     planner = PlannerScores(
         None if room is None else min_clearance(room, true_poses[:, :2]), collisions(),
         None if room is None else perimeter_coverage(room, true_poses[:, :2]),
     )
-    return ExplorationResult(settings, true_poses, room, planes, tuple(runs), planner, timings, time.perf_counter() - began,
+    return ExplorationResult(settings, true_poses, room, None if room is None else room.planes, tuple(runs), planner, timings,
+                             time.perf_counter() - began,
                              first_step=step0)
 
 
@@ -197,9 +200,8 @@ def write_results(directory: Path, result: ExplorationResult) -> None:
     plot_map_steps(directory / "map_steps.png", result.room, primary)
     if result.first_step is not None:
         plot_rir(directory / "rir.png", result.first_step)
-    inside = np.mean(result.truth[:, :3], axis=0)  # the path's centre lies in the room
     write_map_ply(directory / "map.ply", place_points(primary.pose_index, primary.wall_points, primary.poses),
-                  primary.patches(inside))
+                  primary.patches())
 
 
 def default_out_dir() -> Path:

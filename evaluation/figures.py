@@ -17,6 +17,7 @@ from evaluation.scoring import place_points  # noqa: E402
 
 if TYPE_CHECKING:
     from evaluation.result import BackendRun, FirstStep
+    from sim.room import Room
     from evaluation.thesis_tables import PeakFit
 
 COLOURS = {"factor_graph": "tab:blue", "ekf": "tab:green", "dead_reckoning": "tab:red"}
@@ -24,17 +25,18 @@ COLOURS = {"factor_graph": "tab:blue", "ekf": "tab:green", "dead_reckoning": "ta
 THESIS_STEPS = (1, 10, 50, 150, 300, 500, 1000)
 
 
-def _room(axes, dimensions: NDArray[np.float64] | None) -> None:
+def _room(axes, room: Room | None) -> None:
     """The true walls from above (none drawn for a dataset without a room)."""
     axes.set_aspect("equal")
     axes.set_xlabel("x (m)")
     axes.set_ylabel("y (m)")
-    if dimensions is None:
+    if room is None:
         return
-    length, width = dimensions[:2]
-    axes.plot([0, length, length, 0, 0], [0, 0, width, width, 0], color="black", linewidth=1.0, label="true walls")
-    axes.set_xlim(-0.5, length + 0.5)
-    axes.set_ylim(-0.5, width + 0.5)
+    corners = np.vstack([room.floor_plan, room.floor_plan[:1]])
+    axes.plot(corners[:, 0], corners[:, 1], color="black", linewidth=1.0, label="true walls")
+    low, high = room.floor_plan.min(axis=0), room.floor_plan.max(axis=0)
+    axes.set_xlim(low[0] - 0.5, high[0] + 0.5)
+    axes.set_ylim(low[1] - 0.5, high[1] + 0.5)
 
 
 def _seen_from_above(points: NDArray[np.float64], height: float) -> NDArray[np.float64]:
@@ -43,10 +45,10 @@ def _seen_from_above(points: NDArray[np.float64], height: float) -> NDArray[np.f
     return points[np.abs(points[:, 2] - height) < 1.0] if points.size else points.reshape(-1, 3)
 
 
-def plot_map(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[np.float64], runs: Sequence[BackendRun]) -> None:
+def plot_map(path: Path, room: Room | None, truth: NDArray[np.float64], runs: Sequence[BackendRun]) -> None:
     """Map points and trajectories of every backend over the true room, from above."""
     figure, axes = plt.subplots(figsize=(8.5, 6))
-    _room(axes, dimensions)
+    _room(axes, room)
     axes.plot(truth[:, 0], truth[:, 1], color="black", linestyle="--", linewidth=0.8, label="true path")
     # the first run (the one that steered) is drawn last, on top of the others
     for layer, run in enumerate(reversed(list(runs))):
@@ -55,11 +57,11 @@ def plot_map(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[
         axes.scatter(points[:, 0], points[:, 1], s=3, color=colour, zorder=2 + layer, label=f"{run.name} map")
         axes.plot(run.poses[:, 0], run.poses[:, 1], color=colour, linewidth=0.8, alpha=0.7, zorder=2 + layer, label=f"{run.name} path")
         _walls(axes, run, colour)
-    if dimensions is None:  # no room to frame the map: the paths and points do
+    if room is None:  # no room to frame the map: the paths and points do
         axes.autoscale(enable=False)
     axes.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     figure.tight_layout()
-    figure.savefig(path, dpi=150)
+    figure.savefig(path, dpi=150, bbox_inches="tight")
     plt.close(figure)
 
 
@@ -81,13 +83,13 @@ def _walls(axes, run: BackendRun, colour: str) -> None:
             axes.fill(band[:, 0], band[:, 1], color=colour, alpha=0.25, linewidth=0)
 
 
-def plot_map_steps(path: Path, dimensions: NDArray[np.float64] | None, run: BackendRun) -> None:
+def plot_map_steps(path: Path, room: Room | None, run: BackendRun) -> None:
     """The map after 1, 10, 50, 150, 300, 500 and 1000 steps (thesis Figures 4.2-4.8)."""
     poses = run.poses
     steps = [s for s in THESIS_STEPS if s <= poses.shape[0] - 1] or [poses.shape[0] - 1]
     figure, grid = plt.subplots(1, len(steps), figsize=(3 * len(steps), 3.2))
     for axes, step in zip(np.atleast_1d(grid), steps):
-        _room(axes, dimensions)
+        _room(axes, room)
         seen = run.pose_index < step
         points = _seen_from_above(place_points(run.pose_index[seen], run.wall_points[seen], poses), poses[0, 2])
         if points.size:
@@ -134,7 +136,7 @@ MAX_FRAMES = 100
 FRAMES_PER_SECOND = 10
 
 
-def animate_exploration(path: Path, dimensions: NDArray[np.float64] | None, truth: NDArray[np.float64],
+def animate_exploration(path: Path, room: Room | None, truth: NDArray[np.float64],
                         run: BackendRun) -> int:
     """exploration.gif: the steering backend's map growing and the robot moving (true path
     dashed, estimated path and map points in its colour), a frame every few steps. Returns
@@ -149,8 +151,8 @@ def animate_exploration(path: Path, dimensions: NDArray[np.float64] | None, trut
     colour = COLOURS.get(run.name, "tab:gray")
     points = place_points(run.pose_index, run.wall_points, poses)
     figure, axes = plt.subplots(figsize=(5, 5))
-    _room(axes, dimensions)
-    if dimensions is None:
+    _room(axes, room)
+    if room is None:
         margin = 1.0
         axes.set_xlim(poses[:, 0].min() - margin, poses[:, 0].max() + margin)
         axes.set_ylim(poses[:, 1].min() - margin, poses[:, 1].max() + margin)

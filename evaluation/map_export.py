@@ -3,7 +3,7 @@
 A wall is a patch, not an infinite plane: the map points heard off it (the nearest plane,
 within NEAR_M) give its extent along the wall; a wall is heard at the robot's height only, so
 its patch reaches up to the mapped floor and ceiling (or UNBOUNDED_HALF_HEIGHT_M either side). A backend that keeps points only
-(dead reckoning) gets its planes from open3d's RANSAC (`segment_plane`), run on its points.
+(dead reckoning) gets its planes from its points and the directions they were heard in.
 
 `write_map_ply` writes one ASCII PLY: the map points and the four corners of each patch as
 vertices (property `kind`: 0 map point, 1 patch corner; `plane`: the plane a vertex belongs
@@ -26,12 +26,11 @@ NEAR_M = 0.1
 #: A wall's echoes come from the robot's height only: without a mapped floor and ceiling to
 #: bound it, its patch reaches this far above and below where it was heard (m).
 UNBOUNDED_HALF_HEIGHT_M = 0.25
-#: RANSAC for a map of points: inlier distance (m), iterations, most planes, fewest inliers.
-RANSAC_DISTANCE_M = 0.05
-RANSAC_ITERATIONS = 1000
-RANSAC_MAX_PLANES = 8
-RANSAC_MIN_POINTS = 10
-RANSAC_SEED = 0
+#: A map of points only: points heard in directions this close are one wall (degrees), if
+#: they are at least this many and this fraction of all points.
+DIRECTION_GROUP_DEG = 10.0
+MIN_GROUP_POINTS = 10
+MIN_GROUP_FRACTION = 0.05
 
 
 @dataclass(frozen=True)
@@ -117,26 +116,42 @@ def wall_patches(points: NDArray[np.float64], planes: NDArray[np.float64],
     return patches
 
 
-def ransac_planes(points: NDArray[np.float64], inside: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Planes (W, 4) found in a cloud of map points by open3d's RANSAC, one after another on
-    the points left over, normals turned towards `inside` (a point in the room: the path's
-    centre). Seeded, so a map gives the same planes every time."""
-    import open3d as o3d  # 160 MB resident: only for a map of points
+def point_map_planes(points: NDArray[np.float64], observers: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Planes (W, 4) for a map of points only (dead reckoning), normals into the room.
 
-    o3d.utility.random.seed(RANSAC_SEED)
-    left = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    planes: list[NDArray[np.float64]] = []
-    while len(planes) < RANSAC_MAX_PLANES and left.shape[0] >= max(RANSAC_MIN_POINTS, 3):
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(left))
-        model, inliers = cloud.segment_plane(RANSAC_DISTANCE_M, 3, RANSAC_ITERATIONS)
-        if len(inliers) < RANSAC_MIN_POINTS:
-            break
-        plane = np.asarray(model, dtype=np.float64).reshape(4) / np.linalg.norm(model[:3])
-        if plane[:3] @ inside + plane[3] < 0:
-            plane = -plane
-        planes.append(plane)
-        left = np.delete(left, inliers, axis=0)
-    return np.array(planes).reshape(-1, 4)
+    An echo's wall point is the wall's point nearest the robot, so the direction from the
+    robot (`observers`, (P, 3): where each point was heard from) to the point is the wall's
+    outward normal. Points are grouped by that direction (within DIRECTION_GROUP_DEG); a group
+    holding at least MIN_GROUP_FRACTION of the points is a plane: its normal the group's mean
+    direction reversed, its offset the median over its points (robust to the odd outlier).
+    Fitting planes to the points alone (open3d's RANSAC `segment_plane` was tried) cannot
+    work here: the wall ahead gives nearly the same point at every step, the points of the
+    walls ahead and behind line up along the robot's path into a vertical "plane", and all
+    wall points lie in the horizontal plane at the robot's height."""
+    cloud = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    directions = cloud - np.asarray(observers, dtype=np.float64).reshape(-1, 3)
+    directions /= np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), 1e-12)
+    planes = []
+    for members in _direction_groups(directions):
+        if members.size < max(MIN_GROUP_POINTS, MIN_GROUP_FRACTION * cloud.shape[0]):
+            continue
+        normal = -np.mean(directions[members], axis=0)
+        normal /= np.linalg.norm(normal)
+        planes.append([*normal, float(np.median(-cloud[members] @ normal))])
+    return np.array(planes, dtype=np.float64).reshape(-1, 4)
+
+
+def _direction_groups(directions: NDArray[np.float64]) -> list[NDArray[np.int64]]:
+    """Indices of the points whose directions agree within DIRECTION_GROUP_DEG of a group's
+    first, greedily in order."""
+    cosine = np.cos(np.deg2rad(DIRECTION_GROUP_DEG))
+    left = np.arange(directions.shape[0])
+    groups = []
+    while left.size:
+        close = directions[left] @ directions[left[0]] >= cosine
+        groups.append(left[close])
+        left = left[~close]
+    return groups
 
 
 def write_map_ply(path: Path, points: NDArray[np.float64], patches: list[WallPatch]) -> None:

@@ -27,6 +27,8 @@ from frontend import impulse_responses
 from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from frontend.observe import RESPONSE_SAMPLES
+from sim import ShoeboxRoom
+from sim.room import Room
 from slam.geometry import PlanarMotion
 
 
@@ -74,11 +76,12 @@ def record(settings: Settings, path: Path, progress: Callable[[int], None] | Non
     with output_file(Path(path), is_our_dataset, "SOFA dataset") as partial:
         world, excitation = simulated_world(settings)
         samples = RESPONSE_SAMPLES if excitation is None else min(RESPONSE_SAMPLES, excitation.size)
-        writer = DatasetWriter(partial, settings.scenario.steps + 1, DEFAULT_ARRAY, samples, world.room.dimensions,
-                               to_dict(settings))
+        # SOFA's RoomCornerA/B describe a box; a polygon room travels in the settings it carries
+        corners = world.room.dimensions if isinstance(world.room, ShoeboxRoom) else None
+        writer = DatasetWriter(partial, settings.scenario.steps + 1, DEFAULT_ARRAY, samples, corners, to_dict(settings))
         try:
             recording = RecordingWorld(world, excitation, writer, samples)
-            result = run_world(settings, recording, settings.scenario.steps, DEFAULT_ARRAY, None, world.room.dimensions,
+            result = run_world(settings, recording, settings.scenario.steps, DEFAULT_ARRAY, None, world.room,
                                world.truth_array, lambda: world.collisions, progress)
         finally:
             writer.close(world.collisions)
@@ -147,7 +150,10 @@ def replay(path: Path, settings: Settings, *, odometry_given: bool = False,
         With `dataset` saying what the file held.
     """
     with open_dataset(path) as (info, read):
-        poses, room = _in_room_frame(info)
+        poses, box = _in_room_frame(info)
+        room: Room | None = None if box is None else ShoeboxRoom(box)
+        if box is None and settings.scenario.room_polygon is not None:  # a recording of ours in a polygon room
+            room = settings.scenario.world_room()
         if info.odometry is None or odometry_given:
             odometry = synthesized_odometry(poses, settings.scenario.odometry_noise, np.random.default_rng(settings.scenario.seed))
         else:

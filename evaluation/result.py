@@ -12,9 +12,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from evaluation.map_export import WallPatch, ransac_planes, wall_patches
+from evaluation.map_export import WallPatch, point_map_planes, wall_patches
 from evaluation.scoring import BackendScores, place_points, timing_summary
 from evaluation.settings import Settings, to_dict
+from sim.room import Room
 from slam.loop import StepTimings
 
 REPORT_SCHEMA = 1
@@ -32,17 +33,15 @@ class BackendRun:
     scores: BackendScores
     wall_sigmas: NDArray[np.float64] | None = None  # (W, 2): std of offset (m), normal angle (rad)
 
-    def patches(self, inside: NDArray[np.float64] | None = None) -> list[WallPatch]:
+    def patches(self) -> list[WallPatch]:
         """The estimated planes cut to where they were heard; for a backend of points only,
-        the planes open3d's RANSAC finds in them (normals towards `inside`, else the points'
-        centre)."""
+        planes from its points and the directions they were heard in."""
         points = place_points(self.pose_index, self.wall_points, self.poses)
         if self.walls.size:
             return wall_patches(points, self.walls, self.wall_sigmas)
         if not points.size:
             return []
-        centre = np.mean(points, axis=0) if inside is None else inside
-        return wall_patches(points, ransac_planes(points, centre))
+        return wall_patches(points, point_map_planes(points, self.poses[self.pose_index, :3]))
 
 
 @dataclass(frozen=True)
@@ -72,7 +71,7 @@ class ExplorationResult:
 
     settings: Settings
     truth: NDArray[np.float64]  # (K, 4): true poses
-    room: NDArray[np.float64] | None  # (3,): the shoebox's dimensions (m); None if unknown
+    room: Room | None  # the true room; None if unknown
     true_planes: NDArray[np.float64] | None  # (6, 4)
     backends: tuple[BackendRun, ...]
     planner: PlannerScores

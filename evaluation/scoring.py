@@ -8,6 +8,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from sim.floor_plan import segment_distances, wall_segments
+from sim.room import Room
+
 WALL_MATCH_DEG = 5.0
 WALL_MATCH_M = 0.1
 COVERAGE_SPACING_M = 0.1
@@ -94,17 +97,19 @@ class BackendScores:
 
 def score_backend(
     pose_index: NDArray[np.int64], wall_points: NDArray[np.float64], poses: NDArray[np.float64],
-    planes: NDArray[np.float64], truth: NDArray[np.float64] | None, true_planes: NDArray[np.float64] | None,
+    planes: NDArray[np.float64], truth: NDArray[np.float64] | None, room: Room | None,
 ) -> BackendScores:
     """Scores of one backend: its map points (pose index, robot-frame wall point), its pose
     estimates (K, 4), its planes (rows nx, ny, nz, d; none for dead reckoning, whose planes
-    are fitted to its points), against the true poses (K, 4) and planes (None: no room known,
-    so only the trajectory is scored)."""
+    are fitted to its points), against the true poses (K, 4) and room (None: no room known,
+    so only the trajectory is scored). A map point's error is its distance to the nearest
+    true surface (`room.surface_distances`)."""
     points = place_points(pose_index, wall_points, poses)
     ate = None if truth is None else float(np.sqrt(np.mean(np.sum((poses[:, :3] - truth[:, :3]) ** 2, axis=1))))
-    if true_planes is None:
+    if room is None:
         return BackendScores(None, int(points.shape[0]), ate, None, None, None, None, [])
-    distances = distance_to_nearest_plane(points, true_planes) if points.size else np.zeros(0)
+    true_planes = room.planes
+    distances = room.surface_distances(points) if points.size else np.zeros(0)
     estimated = planes if planes.shape[0] else fit_planes_to_points(points, true_planes)
     walls = match_planes(estimated, true_planes)
     matched = [w for w in walls if w.true_index is not None]
@@ -120,15 +125,14 @@ def score_backend(
     )
 
 
-def perimeter_coverage(dimensions: NDArray[np.float64], trajectory_xy: NDArray[np.float64]) -> float:
+def perimeter_coverage(room: Room, trajectory_xy: NDArray[np.float64]) -> float:
     """Fraction of points every 0.1 m along the walls at the robot's height that the true
     trajectory passed within 2.5 m of."""
-    length, width = dimensions[:2]
     pieces = []
-    for a, b in [((0, 0), (length, 0)), ((length, 0), (length, width)), ((length, width), (0, width)), ((0, width), (0, 0))]:
-        count = max(int(np.hypot(b[0] - a[0], b[1] - a[1]) / COVERAGE_SPACING_M), 1)
+    for a, b in wall_segments(room.floor_plan):
+        count = max(int(np.linalg.norm(b - a) / COVERAGE_SPACING_M), 1)
         t = np.arange(count) / count
-        pieces.append(np.array(a) + t[:, None] * (np.array(b) - np.array(a)))
+        pieces.append(a + t[:, None] * (b - a))
     points = np.concatenate(pieces)
     # a k-d tree of the path: a long run's path against every wall point at once would take
     # memory in proportion to both (320 MB at 50 000 steps in the thesis room)
@@ -136,9 +140,9 @@ def perimeter_coverage(dimensions: NDArray[np.float64], trajectory_xy: NDArray[n
     return float(np.mean(nearest <= COVERAGE_RADIUS_M))
 
 
-def min_clearance(dimensions: NDArray[np.float64], trajectory_xy: NDArray[np.float64]) -> float:
+def min_clearance(room: Room, trajectory_xy: NDArray[np.float64]) -> float:
     """Smallest horizontal distance of the robot's origin from a wall along its true path."""
-    return float(np.min(np.concatenate([trajectory_xy, dimensions[:2] - trajectory_xy], axis=1)))
+    return float(np.min(segment_distances(trajectory_xy, wall_segments(room.floor_plan))))
 
 
 def timing_summary(stages: dict[str, NDArray[np.float64]]) -> dict[str, dict[str, float]]:

@@ -28,6 +28,7 @@ from slam.association import AssociationSettings
 from slam.backends import BackendKind
 from slam.ekf import EkfSettings
 from slam.factor_graph import FactorGraphSettings
+from sim import PolygonRoom, ShoeboxRoom
 from sim.engines import Engine
 from slam.planner import PlannerSettings
 
@@ -97,7 +98,13 @@ class Scenario:
     )
     hybrid_order: int = setting(3, "pyroomacoustics: image sources up to this order, the ray tracer does the rest",
                                 low=0, high=20)
-    rays: int = setting(2000, "pyroomacoustics: rays traced from the loudspeaker at every step", low=100)
+    rays: int = setting(2000, "pyroomacoustics: rays traced from the loudspeaker at every step (0: image sources only)",
+                        low=0)
+    room_polygon: tuple[tuple[float, float], ...] | None = setting(
+        None, "a room that is not a box: its floor plan's corners x,y counter-clockwise (m), with --height; "
+        "needs --engine pyroomacoustics; unset: the shoebox --room", flag="--room-polygon",
+    )
+    height: float | None = setting(None, "the polygon room's floor-to-ceiling height (m)", above=0.0, flag="--height")
     transducer_band: tuple[float, float] | None = setting(
         None, "the loudspeaker and microphone chain as a band-pass LO,HI (Hz, 4th-order Butterworth); unset: broadband",
         above=0.0, flag="--transducer-band",
@@ -113,6 +120,9 @@ class Scenario:
         coerce_enum(self, "backend", BackendSelection)
         coerce_enum(self, "engine", Engine)
         check_bounds(self)
+        if self.room_polygon is not None or self.height is not None:
+            self._check_polygon()
+            return
         room, start = np.asarray(self.room), np.asarray(self.start)
         if np.all(room > 0) and not (np.all(start > 0) and np.all(start < room)):
             default = _default_of(Scenario, "start")
@@ -120,6 +130,22 @@ class Scenario:
             raise AcousticSlamError(
                 f"{setting_name(self, 'start')} {_text(self.start)} lies outside the room {_text(self.room)}{hint}"
             )
+
+
+    def _check_polygon(self) -> None:
+        if self.room_polygon is None or self.height is None:
+            raise AcousticSlamError("--room-polygon and --height go together: a floor plan and its height")
+        if self.engine is not Engine.PYROOMACOUSTICS:
+            raise AcousticSlamError("--room-polygon needs --engine pyroomacoustics (the built-in engine's rooms are boxes)")
+        room = self.world_room()
+        if not room.contains(self.start):
+            raise AcousticSlamError(f"{setting_name(self, 'start')} {_text(self.start)} lies outside the room polygon")
+
+    def world_room(self) -> ShoeboxRoom | PolygonRoom:
+        """The room this scenario's robot is in: the polygon extruded, else the shoebox."""
+        if self.room_polygon is not None and self.height is not None:
+            return PolygonRoom(self.room_polygon, self.height, self.wall_reflection)
+        return ShoeboxRoom(self.room, self.wall_reflection)
 
 
 @dataclass(frozen=True)
@@ -268,6 +294,10 @@ def _convert(value: Any, kind: Any, key: str) -> Any:
             return None
         (kind,) = [a for a in arguments if a is not type(None)]
         return _convert(value, kind, key)
+    if origin is tuple and len(arguments) == 2 and arguments[1] is Ellipsis:  # any length
+        if not isinstance(value, (list, tuple)):
+            raise AcousticSlamError(f"{key} must be a list, got {value!r}")
+        return tuple(_convert(v, arguments[0], key) for v in value)
     if origin is tuple:
         if not isinstance(value, (list, tuple)) or len(value) != len(arguments):
             raise AcousticSlamError(f"{key} must be a list of {len(arguments)} numbers, got {value!r}")

@@ -1,4 +1,4 @@
-"""The simulator behind slam's World protocol: a robot in a shoebox room."""
+"""The simulator behind slam's World protocol: a robot in a room."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from frontend.array import ArrayGeometry
-from sim import MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, execute_move, record, transducers
+from sim import MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, SimulationError, execute_move, record, transducers
+from sim.room import Room
 from sim.engines import AcousticEngine, BuiltinEngine, transducer_band
 from sim.recording import fold_to_period
 from slam.geometry import PlanarMotion
@@ -19,7 +20,7 @@ class SimulatedWorld:
 
     def __init__(
         self,
-        room: ShoeboxRoom,
+        room: Room,
         start: Pose,
         array: ArrayGeometry,
         *,
@@ -40,7 +41,11 @@ class SimulatedWorld:
         self._snr_db = snr_db
         self._noise = odometry_noise
         self._rng = rng
-        self._engine = engine or BuiltinEngine(room, image_order, pulse)
+        if engine is None:
+            if not isinstance(room, ShoeboxRoom):
+                raise SimulationError("a room that is not a box needs an engine that is not the built-in one")
+            engine = BuiltinEngine(room, image_order, pulse)
+        self._engine = engine
         self._band = band_hz
 
     @property

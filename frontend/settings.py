@@ -87,7 +87,7 @@ def _bounds_text(low: float | None, high: float | None, above: float | None) -> 
 
 def _shown(value: Any) -> str:
     if isinstance(value, tuple):
-        return ",".join(f"{v:g}" for v in value)
+        return (";" if value and isinstance(value[0], tuple) else ",").join(_shown(v) for v in value)
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 

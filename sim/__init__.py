@@ -6,7 +6,7 @@ from sim.motion import MoveCommand, MoveOutcome, OdometryNoise, execute_move
 from sim.recording import add_noise, periodic_recording, record
 from sim.rir import Pulse, RoomResponse, render_rirs, room_response
 from sim.robot import Pose, Transducers, transducers
-from sim.room import WALL_NAMES, ShoeboxRoom
+from sim.room import WALL_NAMES, PolygonRoom, ShoeboxRoom
 
 __all__ = [
     "WALL_NAMES",
@@ -14,6 +14,7 @@ __all__ = [
     "MoveCommand",
     "MoveOutcome",
     "OdometryNoise",
+    "PolygonRoom",
     "Pose",
     "Pulse",
     "RoomResponse",

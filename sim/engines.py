@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from sim.errors import SimulationError
 from sim.rir import Pulse, room_response
-from sim.room import ShoeboxRoom
+from sim.room import PolygonRoom, ShoeboxRoom
 
 
 def transducer_band(rirs: NDArray[np.float64], fs: float, band_hz: tuple[float, float]) -> NDArray[np.float64]:
@@ -68,12 +68,13 @@ class BuiltinEngine:
 
 @dataclass(frozen=True)
 class HybridEngine:
-    """pyroomacoustics 0.10's hybrid engine in a shoebox.
+    """pyroomacoustics 0.10's hybrid engine in a shoebox or in a floor plan extruded.
 
     Attributes
     ----------
-    dimensions : (3,) array
-        The shoebox (m).
+    room : (3,) tuple or PolygonRoom
+        The shoebox's dimensions (m), or a floor plan and height (pyroomacoustics'
+        `Room.from_corners` and `extrude`).
     absorption : float
         Energy absorption of every wall (used unless `material` is given).
     scattering : float
@@ -83,11 +84,11 @@ class HybridEngine:
     image_order : int
         Image sources up to this order; the ray tracer does the rest.
     rays : int
-        Rays traced per source.
+        Rays traced per source (0: image sources only, no ray tracing).
     air_absorption : bool
     """
 
-    dimensions: tuple[float, float, float]
+    room: tuple[float, float, float] | PolygonRoom
     absorption: float = 0.2
     scattering: float = 0.1
     material: str | None = None
@@ -110,10 +111,16 @@ class HybridEngine:
                 raise SimulationError(f"unknown material {self.material!r}: see pyroomacoustics' materials database") from None
         else:
             material = pra.Material(energy_absorption=float(self.absorption), scattering=float(self.scattering))
-        room = pra.ShoeBox(list(self.dimensions), fs=int(round(fs)), materials=material, max_order=int(self.image_order),
-                           air_absorption=self.air_absorption, ray_tracing=True)
+        options = dict(fs=int(round(fs)), materials=material, max_order=int(self.image_order),
+                       air_absorption=self.air_absorption, ray_tracing=self.rays > 0)
+        if isinstance(self.room, PolygonRoom):
+            room = pra.Room.from_corners(np.asarray(self.room.floor_plan).T, **options)
+            room.extrude(self.room.height, materials=material)
+        else:
+            room = pra.ShoeBox(list(self.room), **options)
         room.set_sound_speed(float(c))
-        room.set_ray_tracing(receiver_radius=0.1, n_rays=int(self.rays), energy_thres=1e-6)
+        if self.rays > 0:
+            room.set_ray_tracing(receiver_radius=0.1, n_rays=int(self.rays), energy_thres=1e-6)
         room.add_source(np.asarray(source, dtype=np.float64))
         room.add_microphone_array(np.asarray(microphones, dtype=np.float64).T)
         room.compute_rir()

@@ -9,7 +9,7 @@ import numpy as np
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from sim.errors import SimulationError
 from sim.robot import Pose
-from sim.room import ShoeboxRoom
+from sim.room import Room
 
 #: A move stopped by a wall halts this far (m) before the body would touch it.
 STOP_GAP_M = 1e-3
@@ -58,7 +58,7 @@ class MoveOutcome:
 
 
 def execute_move(
-    room: ShoeboxRoom,
+    room: Room,
     pose: Pose,
     command: MoveCommand,
     noise: OdometryNoise,
@@ -76,7 +76,7 @@ def execute_move(
     """
     radius = array.body_radius_m
     if not _body_inside(room, pose, radius, array):
-        raise SimulationError(f"the robot at {pose} does not fit inside the room {room.dimensions.tolist()}")
+        raise SimulationError(f"the robot at {pose} does not fit inside the room")
     distance = abs(command.forward_m)
     error_fraction = noise.translation_fraction * rng.standard_normal()
     error_heading = np.deg2rad(noise.heading_deg_per_m * distance) * rng.standard_normal()
@@ -97,26 +97,12 @@ def execute_move(
     return MoveOutcome(pose=new_pose, odometry=reported, collided=bool(collided))
 
 
-def _body_inside(room: ShoeboxRoom, pose: Pose, radius: float, array: ArrayGeometry) -> bool:
+def _body_inside(room: Room, pose: Pose, radius: float, array: ArrayGeometry) -> bool:
     heights = pose.z + np.concatenate([array.microphones[:, 2], [array.source[2]]])
-    xy = pose.position[:2]
-    return bool(
-        np.all(xy >= radius)
-        and np.all(xy <= room.dimensions[:2] - radius)
-        and np.all(heights > 0)
-        and np.all(heights < room.dimensions[2])
-    )
+    return bool(room.fits(pose.position[:2], radius) and np.all(heights > 0) and np.all(heights < room.height))
 
 
-def _free_distance(room: ShoeboxRoom, start_xy: np.ndarray, direction: np.ndarray, radius: float) -> float:
+def _free_distance(room: Room, start_xy: np.ndarray, direction: np.ndarray, radius: float) -> float:
     """How far the body's centre can go from `start_xy` along unit `direction` before the body
     comes within STOP_GAP_M of a wall."""
-    low = radius + STOP_GAP_M
-    high = room.dimensions[:2] - radius - STOP_GAP_M
-    limits = []
-    for axis in range(2):
-        if direction[axis] > 1e-12:
-            limits.append((high[axis] - start_xy[axis]) / direction[axis])
-        elif direction[axis] < -1e-12:
-            limits.append((low - start_xy[axis]) / direction[axis])
-    return max(0.0, min(limits, default=np.inf))
+    return room.free_distance(start_xy, direction, radius + STOP_GAP_M)

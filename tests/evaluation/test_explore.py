@@ -74,21 +74,26 @@ def read_map_ply(path):
     return points, open3d.io.read_triangle_mesh(str(path))
 
 
-def test_dead_reckoning_map_gets_its_planes_from_ransac(tmp_path):
-    """A map of points only: its PLY carries the planes open3d's RANSAC finds, which lie near
-    the true walls of the thesis room."""
+def test_dead_reckoning_map_gets_its_planes_from_its_points(tmp_path):
+    """A map of points only: its PLY carries planes made from the points and the directions
+    they were heard in; in the thesis room they are the six true planes, within 1 degree and
+    1 cm, beside at most a few from echoes off two walls."""
     out = tmp_path / "dr"
     assert main(["explore", "--steps", "60", "--backend", "dead-reckoning", "--excitation", "ideal", "--out", str(out)]) == 0
     header, _, body = (out / "map.ply").read_text().partition("end_header\n")
     count = int(header.split("element plane ")[1].split()[0])
-    assert count >= 2
     planes = np.array([[float(v) for v in line.split()] for line in body.splitlines()[-count:]])
     assert np.allclose(np.linalg.norm(planes[:, :3], axis=1), 1.0)
     assert np.all(np.isnan(planes[:, 4:]))  # no estimator, no uncertainty
-    true_walls = ShoeboxRoom((10.0, 10.0, 10.0)).planes
+    true_planes = ShoeboxRoom((10.0, 10.0, 10.0)).planes
+    found = set()
     for plane in planes:
-        closest = np.max(np.abs(true_walls[:, :3] @ plane[:3]))
-        assert closest > np.cos(np.deg2rad(5.0))
+        angle = np.degrees(np.arccos(np.clip(true_planes[:, :3] @ plane[:3], -1, 1)))
+        best = int(np.argmin(angle))
+        if angle[best] < 1.0 and abs(plane[3] - true_planes[best, 3]) < 0.01:
+            found.add(best)
+    assert found == set(range(6))
+    assert count - 6 <= 3
 
 
 @pytest.mark.parametrize("backend", ["factor_graph", "ekf", "dead_reckoning"])
