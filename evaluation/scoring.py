@@ -48,12 +48,15 @@ class WallScore:
 
 
 def match_planes(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> list[WallScore]:
-    """Each estimated plane against the true ones: the nearest in angle, with its errors."""
+    """Each estimated plane against the true ones: of those within WALL_MATCH_DEG the nearest
+    in offset (a room that is not convex has parallel walls), else the nearest in angle."""
     rows = []
     for plane in estimated:
         normal = plane[:3] / np.linalg.norm(plane[:3])
         angles = np.degrees(np.arccos(np.clip(true[:, :3] @ normal, -1.0, 1.0)))
-        index = int(np.argmin(angles))
+        offsets = np.abs(plane[3] / np.linalg.norm(plane[:3]) - true[:, 3])
+        index = int(np.argmin(np.where(angles <= WALL_MATCH_DEG, offsets, np.inf))) if np.any(angles <= WALL_MATCH_DEG) \
+            else int(np.argmin(angles))
         offset_error = float(plane[3] / np.linalg.norm(plane[:3]) - true[index, 3])
         matched = angles[index] <= WALL_MATCH_DEG and abs(offset_error) <= WALL_MATCH_M
         rows.append(WallScore(normal.tolist(), float(plane[3] / np.linalg.norm(plane[:3])), offset_error,
