@@ -98,6 +98,7 @@ class Sighting:
     virtual_source: NDArray[np.float64]  # world frame
     source: NDArray[np.float64]  # world frame
     tolerance_m: float  # how near a known higher-order image explains it
+    world_point: NDArray[np.float64]  # the wall point in the world, from the pose estimate at the time
 
 
 @dataclass(eq=False)
@@ -128,11 +129,14 @@ class StepAssociation:
 
 @dataclass
 class _Landmark:
-    """A confirmed plane's record: its map points and its latest echoes."""
+    """A confirmed plane's record: its map points, its latest echoes, and the two wall points
+    furthest apart along it (where it was heard from end to end)."""
 
     pose_index: array = field(default_factory=lambda: array("q"))
     wall_points: array = field(default_factory=lambda: array("d"))
     echoes: deque = field(default_factory=deque)  # (virtual_source, source, tolerance_m)
+    along: NDArray[np.float64] | None = None  # a fixed direction along the plane (world frame)
+    ends: list = field(default_factory=list)  # [(position along, world point)] x 2: the extremes
 
     def add(self, sighting: Sighting, sample: int) -> None:
         self.pose_index.append(sighting.pose_index)
@@ -140,6 +144,18 @@ class _Landmark:
         self.echoes.append((sighting.virtual_source, sighting.source, sighting.tolerance_m))
         while len(self.echoes) > sample:
             self.echoes.popleft()
+        if self.along is None:
+            n = sighting.world_plane[:3]
+            horizontal = np.array([-n[1], n[0], 0.0])
+            # a floor or ceiling has no "along": any horizontal direction will do
+            self.along = horizontal / np.linalg.norm(horizontal) if np.linalg.norm(horizontal) > 1e-6 else np.array([1.0, 0.0, 0.0])
+        position = float(self.along @ sighting.world_point)
+        if not self.ends:
+            self.ends = [(position, sighting.world_point), (position, sighting.world_point)]
+        elif position < self.ends[0][0]:
+            self.ends[0] = (position, sighting.world_point)
+        elif position > self.ends[1][0]:
+            self.ends[1] = (position, sighting.world_point)
 
 
 def world_planes(wall_points: NDArray[np.float64], rotation: NDArray[np.float64], translation: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -246,10 +262,11 @@ class AssociationPolicy:
         )
         planes = world_planes(wall_points, pose.rotation, pose.translation)
         world_virtual = virtual @ pose.rotation.T + pose.translation
+        world_points = wall_points @ pose.rotation.T + pose.translation
         source = pose.rotation @ self._source + pose.translation
         return [
-            Sighting(pose.index, w, c, p, v, source, float(t))
-            for w, c, p, v, t in zip(wall_points, covariances, planes, world_virtual, tolerance)
+            Sighting(pose.index, w, c, p, v, source, float(t), q)
+            for w, c, p, v, t, q in zip(wall_points, covariances, planes, world_virtual, tolerance, world_points)
         ]
 
     def _gate(self, rows: NDArray[np.float64], pose: PoseEstimate, sightings: Sequence[Sighting]) -> NDArray[np.float64]:
@@ -346,6 +363,17 @@ class AssociationPolicy:
                 del self._landmarks[key], current[key]
                 retired.append(key)
         return retired
+
+    def extents(self, planes: Mapping[int, NDArray[np.float64]]) -> dict[int, NDArray[np.float64]]:
+        """Where each confirmed plane was heard from end to end: its two furthest-apart wall
+        points (world frame, placed with the pose estimates of when they were heard) moved
+        onto the plane's current estimate, landmark -> (2, 3)."""
+        out = {}
+        for key, landmark in self._landmarks.items():
+            plane = np.asarray(planes[key], dtype=np.float64)
+            ends = np.array([point for _, point in landmark.ends])
+            out[key] = ends - (ends @ plane[:3] + plane[3])[:, None] * plane[:3]
+        return out
 
     def accepted(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """The map points: every sighting that joined a plane still confirmed, as (pose index

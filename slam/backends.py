@@ -57,6 +57,11 @@ class Backend(Protocol):
         from the estimator's own covariance."""
         ...
 
+    def wall_extents(self) -> NDArray[np.float64]:
+        """Where each wall of `walls()` was heard from end to end, (W, 2, 3): its two
+        furthest-apart wall points, on the wall (world frame)."""
+        ...
+
 
 def make_backend(
     kind: BackendKind,

@@ -59,3 +59,7 @@ class DeadReckoningBackend:
     def wall_sigmas(self) -> NDArray[np.float64]:
         """No planes, no uncertainty."""
         return np.zeros((0, 2))
+
+    def wall_extents(self) -> NDArray[np.float64]:
+        """No planes, no extents."""
+        return np.zeros((0, 2, 3))

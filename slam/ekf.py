@@ -244,6 +244,11 @@ class EkfBackend:
         x = self._filter.x[3:, 0].reshape(-1, 2)
         return np.column_stack([np.cos(x[:, 0]), np.sin(x[:, 0]), np.zeros(len(x)), x[:, 1]])
 
+    def wall_extents(self) -> NDArray[np.float64]:
+        """Where each wall was heard from end to end, (W, 2, 3), world frame."""
+        extents = self._policy.extents(self._wall_rows())
+        return np.array([extents[key] for key in self._walls]).reshape(-1, 2, 3)
+
     def wall_sigmas(self) -> NDArray[np.float64]:
         """Each wall's standard deviations from the filter's covariance, rows (offset m, angle rad)."""
         variances = np.diag(self._filter.P)[3:].reshape(-1, 2)

@@ -232,6 +232,11 @@ class FactorGraphBackend:
             rows.append((np.sqrt(covariance[2, 2]), np.sqrt(np.max(np.linalg.eigvalsh(covariance[:2, :2])))))
         return np.array(rows, dtype=np.float64).reshape(-1, 2)
 
+    def wall_extents(self) -> NDArray[np.float64]:
+        """Where each confirmed wall was heard from end to end, (W, 2, 3), world frame."""
+        extents = self._policy.extents(self._plane_rows())
+        return np.array([extents[key] for key in self._planes]).reshape(-1, 2, 3)
+
     def current_pose(self) -> NDArray[np.float64]:
         """The current pose estimate (x, y, z, heading)."""
         pose = self._poses[self._step]

@@ -123,7 +123,8 @@ def run_online(
             # a move the odometry says fell well short ran into something the map does not hold
             blocked = command is not None and odometry is not None and command[0] > 0 and odometry.distance_m < 0.5 * command[0]
             if steer and step >= settings.start_listens:
-                command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked)
+                command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked,
+                               extents=backends[0].wall_extents())
             else:  # listening at the start pose, or a replay (whose moves are recorded)
                 command = (0.0, 0.0)
             planned = time.perf_counter()

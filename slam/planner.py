@@ -57,78 +57,137 @@ THESIS_APPENDIX = PlannerSettings(right_distance_m=1.0, max_step_m=0.2, turn_dis
 RIGHT_SECTOR_RAD = np.deg2rad(45.0)
 AHEAD_SECTOR_RAD = np.deg2rad(60.0)
 VERTICAL_LIMIT = 0.3  # |n_z| of a wall, not the floor or ceiling
+#: A wall is heard only where the robot's foot on it lies on it, so its heard extent ends
+#: short of its true end; it counts this much further (m).
+SEGMENT_MARGIN_M = 0.5
 
 
 def _wrap(angle: float) -> float:
     return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
+@dataclass(frozen=True)
+class _Walls:
+    """The mapped vertical walls the robot is in front of, as segments where known: rows of
+    (nx, ny, nz, d) and each wall's heard extent along it (positions along (-ny, nx); minus
+    and plus infinity where no extent is given)."""
+
+    planes: NDArray[np.float64]
+    extent: NDArray[np.float64]  # (W, 2)
+
+    @staticmethod
+    def of(pose: NDArray[np.float64], walls: NDArray[np.float64], extents: NDArray[np.float64] | None) -> _Walls:
+        rows = walls.reshape(-1, 4)
+        keep = np.abs(rows[:, 2]) < VERTICAL_LIMIT
+        # a wall seen from behind (the far side of a reflex corner) is not in the robot's way
+        keep &= rows[:, :3] @ pose[:3] + rows[:, 3] > 0.0
+        planes = rows[keep]
+        span = np.tile([-np.inf, np.inf], (planes.shape[0], 1))
+        if extents is not None and len(extents):
+            ends = np.asarray(extents, dtype=np.float64).reshape(-1, 2, 3)[keep]
+            along = _along(planes)
+            positions = np.einsum("wkj,wj->wk", ends[:, :, :2], along)
+            span = np.sort(positions, axis=1)
+        return _Walls(planes, span)
+
+    def position(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where `xy` projects along each wall."""
+        return _along(self.planes) @ xy
+
+    def beside(self, xy: NDArray[np.float64], margin: float) -> NDArray[np.bool_]:
+        """Whether `xy` projects onto each wall's heard extent, widened by `margin`."""
+        s = self.position(xy)
+        return (s >= self.extent[:, 0] - margin) & (s <= self.extent[:, 1] + margin)
+
+
+def _along(planes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Each vertical plane's horizontal direction along it, (-ny, nx) normalised, (W, 2)."""
+    direction = np.column_stack([-planes[:, 1], planes[:, 0]])
+    return direction / np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+
+
 def plan(
-    pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT, *, blocked: bool = False
+    pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT, *, blocked: bool = False,
+    extents: NDArray[np.float64] | None = None,
 ) -> tuple[float, float]:
     """The next move (forward_m, turn_rad) from `pose` (x, y, z, heading) given the mapped
-    walls (rows nx, ny, nz, d in the world frame, normals into the room). `blocked`: the last
-    move fell short (a bump the map does not explain); then the robot turns left on the spot."""
+    walls (rows nx, ny, nz, d in the world frame, normals into the room) and, if known, where
+    each was heard from end to end (`extents`, (W, 2, 3)): then a wall is a segment, followed
+    round its end at a reflex corner and not in the way beyond it. `blocked`: the last move
+    fell short (a bump the map does not explain); then the robot turns left on the spot."""
     if blocked:
         return 0.0, np.pi / 2
-    forward, turn = _follow(pose, walls, settings)
-    vertical = walls[np.abs(walls[:, 2]) < VERTICAL_LIMIT] if walls.size else np.zeros((0, 4))
-    blocking = _limiting_wall(pose, vertical, turn, settings)
+    view = _Walls.of(pose, walls, extents)
+    forward, turn = _follow(pose, view, settings)
+    blocking = _limiting_wall(pose, view, turn, settings)
     if forward < 0.5 * settings.creep_m and blocking is not None:
         # held up by a wall that is neither ahead nor on the right (grazed on the left, say):
         # turn along it, with it on the right, and follow it from there
-        normal = vertical[blocking, :2]
-        return _safe(pose, vertical, settings.max_step_m, _wrap(np.arctan2(normal[1], normal[0]) - np.pi / 2 - pose[3]), settings)
+        normal = view.planes[blocking, :2]
+        return _safe(pose, view, settings.max_step_m, _wrap(np.arctan2(normal[1], normal[0]) - np.pi / 2 - pose[3]), settings)
     return forward, turn
 
 
-def _follow(pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings) -> tuple[float, float]:
+def _follow(pose: NDArray[np.float64], view: _Walls, settings: PlannerSettings) -> tuple[float, float]:
     heading = pose[3]
-    vertical = walls[np.abs(walls[:, 2]) < VERTICAL_LIMIT] if walls.size else np.zeros((0, 4))
+    vertical = view.planes
     if vertical.shape[0] == 0:
-        return _safe(pose, vertical, settings.creep_m, 0.0, settings)
+        return _safe(pose, view, settings.creep_m, 0.0, settings)
     normals = vertical[:, :2] / np.linalg.norm(vertical[:, :2], axis=1, keepdims=True)
     distances = vertical[:, :3] @ pose[:3] + vertical[:, 3]
     bearing = np.array([_wrap(np.arctan2(n[1], n[0]) - heading) for n in normals])  # normal in the robot frame
-    right = np.flatnonzero(
-        (np.abs(np.array([_wrap(b - np.pi / 2) for b in bearing])) < RIGHT_SECTOR_RAD) & (distances < settings.right_search_m)
-    )
-    ahead = np.flatnonzero(np.abs(np.array([_wrap(b - np.pi) for b in bearing])) < AHEAD_SECTOR_RAD)
+    on_right = np.abs(np.array([_wrap(b - np.pi / 2) for b in bearing])) < RIGHT_SECTOR_RAD
+    beside = view.beside(pose[:2], SEGMENT_MARGIN_M)
+    right = np.flatnonzero(on_right & beside & (distances < settings.right_search_m))
+    ahead = np.flatnonzero((np.abs(np.array([_wrap(b - np.pi) for b in bearing])) < AHEAD_SECTOR_RAD) & beside)
     if ahead.size and distances[ahead].min() < settings.turn_distance_m:
         wall = ahead[np.argmin(distances[ahead])]
         # turn left until the wall ahead lies on the right: heading along it, normal to the left
         turn = _wrap(np.arctan2(normals[wall, 1], normals[wall, 0]) - np.pi / 2 - heading)
-        return _safe(pose, vertical, settings.max_step_m, turn, settings)
+        return _safe(pose, view, settings.max_step_m, turn, settings)
     if right.size:
         wall = right[np.argmin(distances[right])]
         along = _wrap(np.arctan2(normals[wall, 1], normals[wall, 0]) - np.pi / 2 - heading)
         lateral = -settings.gain * (distances[wall] - settings.right_distance_m)  # + is to the left
         turn = _wrap(along + np.arctan2(lateral, settings.max_step_m))
-        return _safe(pose, vertical, settings.max_step_m, turn, settings)
-    return _safe(pose, vertical, settings.max_step_m, 0.0, settings)
+        return _safe(pose, view, settings.max_step_m, turn, settings)
+    # a reflex corner: the wall on the right ended behind the robot, as far back as the robot
+    # keeps from walls; turn right round its end, to follow what continues it
+    travelled = _along(vertical) @ np.array([np.cos(heading), np.sin(heading)])  # + : along the wall's direction
+    s = view.position(pose[:2])
+    past_end = np.where(travelled < 0, view.extent[:, 0] - s, s - view.extent[:, 1])
+    rounded = np.flatnonzero(on_right & (distances < settings.right_search_m) & (np.abs(travelled) > 0.7)
+                             & (past_end >= settings.right_distance_m) & (past_end < settings.right_distance_m + 2 * settings.max_step_m))
+    if rounded.size:
+        return _safe(pose, view, settings.max_step_m, -np.pi / 2, settings)
+    return _safe(pose, view, settings.max_step_m, 0.0, settings)
 
 
-def _limiting_wall(pose, walls, turn: float, settings: PlannerSettings) -> int | None:
+def _limiting_wall(pose, view: _Walls, turn: float, settings: PlannerSettings) -> int | None:
     """The wall that limits a move after `turn` most (the least travel to its clearance)."""
-    if walls.shape[0] == 0:
-        return None
-    heading = pose[3] + turn
-    closing = -(walls[:, :2] @ np.array([np.cos(heading), np.sin(heading)]))
-    gap = walls[:, :3] @ pose[:3] + walls[:, 3] - settings.clearance_m
-    travel = np.where(closing > 1e-9, np.maximum(gap, 0.0) / np.maximum(closing, 1e-9), np.inf)
+    travel = _travel_to_clearance(pose, view, pose[3] + turn, settings)
     return int(np.argmin(travel)) if np.isfinite(travel).any() else None
 
 
-def _safe(pose, walls, forward: float, turn: float, settings: PlannerSettings) -> tuple[float, float]:
-    """Shorten `forward` so the robot stays `clearance_m` from every mapped wall."""
+def _travel_to_clearance(pose, view: _Walls, heading: float, settings: PlannerSettings) -> NDArray[np.float64]:
+    """How far the robot can drive along `heading` before it comes within clearance of each
+    wall (infinite for a wall it is moving away from, or whose heard extent, widened by the
+    clearance and SEGMENT_MARGIN_M, it passes beside)."""
+    walls = view.planes
     if walls.shape[0] == 0:
-        return forward, turn
-    heading = pose[3] + turn
+        return np.zeros(0)
     direction = np.array([np.cos(heading), np.sin(heading)])
-    distance = walls[:, :3] @ pose[:3] + walls[:, 3]
     closing = -(walls[:, :2] @ direction)  # metres nearer per metre driven
-    allowed = forward
-    for gap, rate in zip(distance - settings.clearance_m, closing):
-        if rate > 1e-9:
-            allowed = min(allowed, max(gap / rate, 0.0))
-    return float(allowed), float(turn)
+    gap = walls[:, :3] @ pose[:3] + walls[:, 3] - settings.clearance_m
+    travel = np.where(closing > 1e-9, np.maximum(gap, 0.0) / np.maximum(closing, 1e-9), np.inf)
+    reached = pose[:2] + np.where(np.isfinite(travel), travel, 0.0)[:, None] * direction
+    s = np.einsum("wj,wj->w", _along(walls), reached)
+    margin = settings.clearance_m + SEGMENT_MARGIN_M
+    passes_beside = (s < view.extent[:, 0] - margin) | (s > view.extent[:, 1] + margin)
+    return np.where(passes_beside, np.inf, travel)
+
+
+def _safe(pose, view: _Walls, forward: float, turn: float, settings: PlannerSettings) -> tuple[float, float]:
+    """Shorten `forward` so the robot stays `clearance_m` from every mapped wall."""
+    travel = _travel_to_clearance(pose, view, pose[3] + turn, settings)
+    return float(min(forward, float(np.min(travel, initial=np.inf)))), float(turn)

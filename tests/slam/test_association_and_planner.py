@@ -228,7 +228,7 @@ def test_planner_never_collides_nor_comes_within_half_a_metre(seed):
         assert min(world.pose.x, world.pose.y, *(room.dimensions[:2] - [world.pose.x, world.pose.y])) >= 0.5 - 1e-9
     assert world.collisions == 0
     # and it goes round: never stuck against a wall, never turning on the spot
-    assert perimeter_coverage(room.dimensions, np.array([[p.x, p.y] for p in world.truth])) >= 0.95
+    assert perimeter_coverage(room, np.array([[p.x, p.y] for p in world.truth])) >= 0.95
 
 
 @pytest.mark.parametrize("heading_deg", [-158.0, 0.0, 45.0, 100.0])
@@ -242,7 +242,7 @@ def test_from_the_middle_of_a_large_room_the_robot_finds_a_wall_and_goes_round(h
         pose = world.pose
         world.move(*plan(np.array([pose.x, pose.y, pose.z, pose.heading]), room.planes))
     truth = np.array([[p.x, p.y] for p in world.truth])
-    assert perimeter_coverage(room.dimensions, truth) >= 0.95
+    assert perimeter_coverage(room, truth) >= 0.95
     assert world.collisions == 0
 
 
