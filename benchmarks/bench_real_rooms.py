@@ -7,7 +7,11 @@ Per world: the share of walls within 4 m heard as usable observations (first-ord
 at least the association's 0.5, within 5 degrees and 0.1 m of the wall), their offset and angle
 RMS, usable observations matching no wall per pose, and the frontend's time per pose.
 
-    .venv/bin/python benchmarks/bench_real_rooms.py [POSES] [SEED]
+Then the transducers and the air: a system latency (looked for in the direct sound, and not),
+microphones off their nominal places, air faster than the robot assumes (c assumed, and c
+measured from the direct sound).
+
+    .venv/bin/python benchmarks/bench_real_rooms.py [POSES] [SEED] [WORLD NAME CONTAINS]
 
 Targets (issue 11): >= 90 % heard, offset RMS <= 3 mm, angle RMS <= 0.5 deg, at most one
 false usable observation per two poses, frontend p95 <= 10 ms.
@@ -17,22 +21,48 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from frontend import observe_recording
 from frontend.array import DEFAULT_ARRAY
+from frontend.errors import AcousticSlamError
 from frontend.mls import mls
+from frontend.settings import FrontendSettings
 from sim import Pose, ShoeboxRoom, record, transducers
 from sim.engines import BuiltinEngine, HybridEngine, transducer_band
 from sim.recording import fold_to_period
 from slam.association import AssociationSettings
 from slam.phantoms import explained_as_image
 
+@dataclass(frozen=True)
+class World:
+    """How a pose is heard: the engine, the transducer chain, and what the robot assumes."""
+
+    engine: Callable[[np.ndarray], object]
+    band: tuple[float, float] | None = None
+    latency_samples: int = 0
+    microphone_error_m: float = 0.0
+    speed_of_sound: float = DEFAULT_ARRAY.c  # the air's; the robot assumes 343
+    frontend: FrontendSettings = FrontendSettings()
+
+
+BUILTIN = lambda room: BuiltinEngine(ShoeboxRoom(room, 0.2))  # noqa: E731
+HYBRID = lambda room: HybridEngine(tuple(room), 0.2, 0.1)  # noqa: E731
 WORLDS = {
-    "built-in, order 2": lambda room: (BuiltinEngine(ShoeboxRoom(room, 0.2)), None),
-    "hybrid, broadband": lambda room: (HybridEngine(tuple(room), 0.2, 0.1), None),
-    "hybrid, 300-8000 Hz": lambda room: (HybridEngine(tuple(room), 0.2, 0.1), (300.0, 8000.0)),
+    "built-in, order 2": World(BUILTIN),
+    "hybrid, broadband": World(HYBRID),
+    "hybrid, 300-8000 Hz": World(HYBRID, (300.0, 8000.0)),
+    "hybrid, 300-8000 Hz, 5 ms latency": World(HYBRID, (300.0, 8000.0), latency_samples=220),
+    "built-in, 5 ms latency": World(BUILTIN, latency_samples=220),
+    "built-in, 5 ms latency, not looked for": World(BUILTIN, latency_samples=220, frontend=FrontendSettings(max_latency_ms=0.0)),
+    "built-in, microphones off by 1 mm": World(BUILTIN, microphone_error_m=1e-3),
+    "built-in, off by 1 mm, 0.13-sample floor": World(BUILTIN, microphone_error_m=1e-3,
+                                                      frontend=FrontendSettings(timing_floor_samples=0.13)),
+    "built-in, air at 349 m/s (30 C)": World(BUILTIN, speed_of_sound=349.0),
+    "built-in, 349 m/s, c measured": World(BUILTIN, speed_of_sound=349.0, frontend=FrontendSettings(estimate_speed_of_sound=True)),
 }
 NEAR_M = 4.0
 
@@ -45,24 +75,34 @@ def random_pose(rng: np.random.Generator) -> tuple[np.ndarray, Pose]:
     return room, Pose(*start, rng.uniform(-np.pi, np.pi))
 
 
-def main(poses: int, seed: int) -> None:
+def main(poses: int, seed: int, only: str = "") -> None:
     rng = np.random.default_rng(seed)
     cases = [random_pose(rng) for _ in range(poses)]
     sequence = mls(15)
     usable = AssociationSettings().min_confidence
-    for name, make in WORLDS.items():
+    for name, world in WORLDS.items():
+        if only and only not in name:
+            continue
         heard, near, offsets, angles, false, images, times = 0, 0, [], [], 0, 0, []
+        refused: list[str] = []
         for index, (room, pose) in enumerate(cases):
-            engine, band = make(room)
+            engine = world.engine(room)
             body = transducers(pose, DEFAULT_ARRAY)
             draw = np.random.default_rng([seed, index])
+            microphones = body.microphones + draw.normal(0.0, world.microphone_error_m, (4, 3)) @ pose.rotation.T
             length = sequence.size if isinstance(engine, BuiltinEngine) else None
-            rirs = engine.rirs(body.source, body.microphones, DEFAULT_ARRAY.fs, DEFAULT_ARRAY.c, length, draw)
-            if band is not None:
-                rirs = transducer_band(rirs, DEFAULT_ARRAY.fs, band)
+            rirs = engine.rirs(body.source, microphones, DEFAULT_ARRAY.fs, world.speed_of_sound, length, draw)
+            if world.band is not None:
+                rirs = transducer_band(rirs, DEFAULT_ARRAY.fs, world.band)
+            rirs = np.concatenate([np.zeros((4, world.latency_samples)), rirs], axis=1)
             recording = record(fold_to_period(rirs, sequence.size), sequence, snr_db=30.0, rng=draw)
             began = time.perf_counter()
-            observations = [o for o in observe_recording(recording, sequence) if o.first_order_confidence >= usable]
+            try:
+                observations = [o for o in observe_recording(recording, sequence, settings=world.frontend)
+                                if o.first_order_confidence >= usable]
+            except AcousticSlamError as exc:  # the frontend refuses a recording it cannot read
+                refused.append(str(exc))
+                observations = []
             times.append(1e3 * (time.perf_counter() - began))
             truth = ShoeboxRoom(room).planes
             normals = truth[:, :3] @ pose.rotation  # the true walls in the robot frame
@@ -84,11 +124,14 @@ def main(poses: int, seed: int) -> None:
             near += len(within)
             heard += len(within & matched)
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
-        print(f"{name:22s}: walls within 4 m heard usable {100 * heard / max(near, 1):5.1f} % ({heard} of {near}), "
+        print(f"{name:42s}: walls within 4 m heard usable {100 * heard / max(near, 1):5.1f} % ({heard} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
               f"{false / poses:4.2f} ({images / poses:4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms",
               flush=True)
+        if refused:
+            print(f"{'':42s}  refused {len(refused)} of {poses} poses: {refused[0]}")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 12, int(sys.argv[2]) if len(sys.argv) > 2 else 0)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 12, int(sys.argv[2]) if len(sys.argv) > 2 else 0,
+         sys.argv[3] if len(sys.argv) > 3 else "")

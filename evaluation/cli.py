@@ -78,6 +78,8 @@ def _add_setting_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = 
             elif typing.get_origin(kind) is tuple:
                 element = typing.get_args(kind)[0]
                 options.update(type=_numbers(len(typing.get_args(kind)), element), metavar=_metavar(f.name, kind))
+            elif kind is bool:  # a switch: given, it sets the key true
+                options.update(action="store_const", const=True)
             elif isinstance(kind, type) and issubclass(kind, enum.Enum):
                 options.update(choices=[m.value for m in kind])
             else:

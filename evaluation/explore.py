@@ -36,14 +36,15 @@ def simulated_world(settings: Settings) -> tuple[SimulatedWorld, NDArray[np.floa
     excitation = mls(scenario.mls_order) if scenario.excitation is Excitation.MLS else None
     engine: AcousticEngine
     if isinstance(room, ShoeboxRoom) and scenario.engine is Engine.BUILTIN:
-        engine = BuiltinEngine(room, scenario.image_order)
+        engine = BuiltinEngine(room, scenario.image_order, diffuse=scenario.diffuse_tail)
     else:  # the scenario has checked that a polygon comes with pyroomacoustics
         engine = HybridEngine(room if isinstance(room, PolygonRoom) else scenario.room, 1.0 - scenario.wall_reflection**2,
                               scenario.scattering, scenario.material, scenario.hybrid_order, scenario.rays)
     world = SimulatedWorld(
         room, start, DEFAULT_ARRAY, excitation=excitation, snr_db=scenario.snr_db,
         odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=np.random.default_rng(scenario.seed), engine=engine,
-        band_hz=scenario.transducer_band,
+        band_hz=scenario.transducer_band, latency_samples=int(round(scenario.latency_ms * 1e-3 * DEFAULT_ARRAY.fs)),
+        microphone_error_m=scenario.microphone_error_mm * 1e-3, speed_of_sound=scenario.speed_of_sound,
     )
     return world, excitation
 

@@ -86,6 +86,10 @@ class Scenario:
         low=0.0, high=1.0, flag="--absorption",
     )
     image_order: int = setting(2, "built-in engine: image sources per axis and side, (2n+1)^3 in all", low=0, high=10)
+    diffuse_tail: bool = setting(
+        False, "built-in engine: add the diffuse tail of the orders the image sources leave out (Eyring's RT60)",
+        flag="--diffuse-tail",
+    )
     engine: Engine = setting(
         Engine.BUILTIN, "'builtin' (image sources) or 'pyroomacoustics' (hybrid: image sources and ray tracing)",
         flag="--engine",
@@ -100,6 +104,16 @@ class Scenario:
                                 low=0, high=20)
     rays: int = setting(2000, "pyroomacoustics: rays traced from the loudspeaker at every step (0: image sources only)",
                         low=0)
+    latency_ms: float = setting(0.0, "simulated system latency: every arrival this much later (ms, whole samples)",
+                                low=0.0, high=100.0, flag="--latency")
+    microphone_error_mm: float = setting(
+        0.0, "simulated microphone position error: each microphone off its nominal place by this std per axis (mm)",
+        low=0.0, high=50.0, flag="--microphone-error",
+    )
+    speed_of_sound: float | None = setting(
+        None, "the simulated air's speed of sound (m/s; the robot assumes the array's 343); unset: the same",
+        above=200.0, high=450.0, flag="--speed-of-sound",
+    )
     room_polygon: tuple[tuple[float, float], ...] | None = setting(
         None, "a room that is not a box: its floor plan's corners x,y counter-clockwise (m), with --height; "
         "needs --engine pyroomacoustics; unset: the shoebox --room", flag="--room-polygon",

@@ -32,6 +32,9 @@ class SimulatedWorld:
         pulse: Pulse = Pulse.PETERSON,
         engine: AcousticEngine | None = None,
         band_hz: tuple[float, float] | None = None,
+        latency_samples: int = 0,
+        microphone_error_m: float = 0.0,
+        speed_of_sound: float | None = None,
     ):
         self.room = room
         self.array = array
@@ -47,6 +50,10 @@ class SimulatedWorld:
             engine = BuiltinEngine(room, image_order, pulse)
         self._engine = engine
         self._band = band_hz
+        self._latency = int(latency_samples)
+        self._c = array.c if speed_of_sound is None else float(speed_of_sound)
+        # where the microphones really are: off their nominal places by a fixed error, drawn once
+        self._microphone_error = rng.normal(0.0, microphone_error_m, (array.n_microphones, 3)) if microphone_error_m > 0 else None
 
     @property
     def pose(self) -> Pose:
@@ -58,11 +65,17 @@ class SimulatedWorld:
         through the room (the RIRs themselves for the ideal excitation), (4, N). A response
         longer than the period folds onto it, as a periodic measurement does."""
         body = transducers(self.pose, self.array)
+        microphones = body.microphones
+        if self._microphone_error is not None:
+            c, s = np.cos(self.pose.heading), np.sin(self.pose.heading)
+            microphones = microphones + self._microphone_error @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         period = None if self._excitation is None else self._excitation.size
         length = period if isinstance(self._engine, BuiltinEngine) else None
-        rirs = self._engine.rirs(body.source, body.microphones, self.array.fs, self.array.c, length, self._rng)
+        rirs = self._engine.rirs(body.source, microphones, self.array.fs, self._c, length, self._rng)
         if self._band is not None:
             rirs = transducer_band(rirs, self.array.fs, self._band)
+        if self._latency:  # the recording starts late: every arrival comes that many samples later
+            rirs = np.concatenate([np.zeros((rirs.shape[0], self._latency)), rirs], axis=1)
         if period is not None:
             rirs = fold_to_period(rirs, period)
         return record(rirs, self._excitation, snr_db=self._snr_db, rng=self._rng)

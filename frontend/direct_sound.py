@@ -1,9 +1,12 @@
-"""The direct sound: where it arrives, the pulse shape it shows, the speed of sound it implies.
+"""The direct sound: where it arrives, the pulse shape it shows, the system's latency and the
+speed of sound it implies.
 
 The loudspeaker-microphone distances are fixed by the array, so the direct sound is found
-where the geometry puts it, it is the cleanest pulse in every channel (so the pulse bandwidth
-is measured on it), and its delays measure c: c = sum(d_i^2) / sum(d_i t_i) is the
-least-squares fit of d_i = c t_i.
+where the geometry puts it (late by the system's latency: the converters' buffers, the
+transducers' own delay, which a real chain always has), it is the cleanest pulse in every
+channel (so the pulse bandwidth is measured on it), and its delays measure the latency and c:
+t_i = L + d_i / c, the latency alone (c known) or both by least squares. The latency is
+common to every arrival, so it comes out of every echo's delay.
 """
 
 from __future__ import annotations
@@ -34,16 +37,29 @@ class DirectSound:
     model_misfit : float
         How far the pulse model is from the measured pulse: the largest RMS fit residual of a
         channel's direct sound over its amplitude (0 for Peterson's pulse).
+    latency_samples : float
+        How late the direct sound came against the geometry, c assumed (0 when the latency
+        is not looked for).
     """
 
     delays_samples: NDArray[np.float64]
     bandwidth: float
     model_misfit: float
+    latency_samples: float = 0.0
 
 
-def measure_direct_sound(rirs: NDArray[np.float64], array: ArrayGeometry, fs: float, c: float) -> DirectSound:
-    """Fit the direct sound of every channel near its expected arrival d_i fs / c."""
+def measure_direct_sound(rirs: NDArray[np.float64], array: ArrayGeometry, fs: float, c: float,
+                         max_latency_samples: int = 0) -> DirectSound:
+    """Fit the direct sound of every channel near its expected arrival d_i fs / c, looked for
+    up to `max_latency_samples` later (the strongest sample of each channel there: the direct
+    sound is by far the loudest arrival)."""
     expected = array.direct_distances_m * fs / c
+    coarse = 0.0
+    if max_latency_samples > 0:
+        reach = min(int(np.ceil(expected.max())) + max_latency_samples + DIRECT_SEARCH_SAMPLES + 1, rirs.shape[1])
+        strongest = np.argmax(np.abs(rirs[:, :reach]), axis=1)
+        coarse = float(np.median(strongest - expected))
+        expected = expected + max(coarse, 0.0)
     peaks = np.empty(len(rirs), dtype=np.int64)
     for i, (channel, centre) in enumerate(zip(rirs, expected)):
         lo = max(int(np.floor(centre)) - DIRECT_SEARCH_SAMPLES, HALF_WIDTH + 1)
@@ -59,11 +75,19 @@ def measure_direct_sound(rirs: NDArray[np.float64], array: ArrayGeometry, fs: fl
     offsets = np.arange(len(rirs)) * width
     tau, amplitude, cost = fit_isolated(rirs.reshape(-1), (offsets + peaks).astype(np.float64), bandwidth)
     misfit = float(np.max(np.sqrt(cost / 3.0) / np.abs(amplitude)))
-    return DirectSound(delays_samples=tau - offsets, bandwidth=bandwidth, model_misfit=misfit)
+    delays = tau - offsets
+    latency = float(np.mean(delays - array.direct_distances_m * fs / c)) if max_latency_samples > 0 else 0.0
+    return DirectSound(delays_samples=delays, bandwidth=bandwidth, model_misfit=misfit, latency_samples=latency)
 
 
-def estimate_speed_of_sound(direct_delays_samples: NDArray[np.float64], array: ArrayGeometry, fs: float) -> float:
-    """Least-squares speed of sound (m/s) from the direct-sound delays."""
+def estimate_speed_of_sound(direct_delays_samples: NDArray[np.float64], array: ArrayGeometry, fs: float,
+                            with_latency: bool = False) -> tuple[float, float]:
+    """Least-squares speed of sound (m/s) and latency (samples) from the direct-sound delays:
+    d_i = c t_i through the origin, or t_i = L + d_i / c with the latency L free (the array's
+    three distinct distances, 0.13 to 0.24 m, determine both)."""
     distances = array.direct_distances_m
     times = direct_delays_samples / fs
-    return float(np.sum(distances**2) / np.sum(distances * times))
+    if not with_latency:
+        return float(np.sum(distances**2) / np.sum(distances * times)), 0.0
+    slope, intercept = np.polyfit(distances, times, 1)
+    return float(1.0 / slope), float(intercept * fs)

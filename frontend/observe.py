@@ -227,18 +227,21 @@ def thesis_wall_point_covariance(ranges_m: NDArray[np.float64], edge_m: float, r
 
 
 def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_planes):
-    direct = measure_direct_sound(h, array, fs, c)
+    max_latency = int(np.ceil(settings.max_latency_ms * 1e-3 * fs))
+    direct = measure_direct_sound(h, array, fs, c, max_latency)
+    latency = direct.latency_samples
     if settings.estimate_speed_of_sound:
-        c = estimate_speed_of_sound(direct.delays_samples, array, fs)
+        c, fitted = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
+        latency = fitted if max_latency > 0 else 0.0
     samples_per_metre = fs / c
     start = direct.delays_samples.max() + settings.min_echo_path_m * samples_per_metre
-    end = int(np.ceil(settings.max_path_m * samples_per_metre)) + 3
+    end = int(np.ceil(settings.max_path_m * samples_per_metre + latency)) + 3
     information = timing_information(direct.bandwidth)
     # the pulse model's own error, as the direct sound shows it, floors every peak's timing
     timing_floor = max(settings.timing_floor_samples, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
     delays, amplitudes, sigmas, noises, blended = [], [], [], [], []
-    expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre)
+    expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre) + latency
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
@@ -257,7 +260,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         floor, residuals, amplitude = floor[kept], peaks.fit_residuals[kept], peaks.amplitudes[kept]
         noise = np.maximum(floor, np.sqrt(residuals / 3.0))
         spread = noise / np.maximum(np.abs(amplitude), 1e-300) / np.sqrt(information)
-        delays.append(peaks.delays_samples[kept])
+        delays.append(peaks.delays_samples[kept] - latency)  # the latency out: times of flight
         amplitudes.append(amplitude)
         sigmas.append(np.hypot(spread, timing_floor))
         noises.append(noise)

@@ -108,6 +108,10 @@ class FrontendSettings:
     estimate_speed_of_sound: bool = setting(
         False, "measure the speed of sound from the direct sound instead of assuming the array's (default method)"
     )
+    max_latency_ms: float = setting(
+        10.0, "the system's latency may reach this (ms): the direct sound shows it and it comes out of every echo "
+        "(default method; 0: none assumed)", low=0.0,
+    )
     detection_sigmas: float = setting(NOISE_SIGMAS, "a peak is an echo above this many noise standard deviations", above=0.0)
     expected_sigmas: float = setting(
         EXPECTED_SIGMAS, "the lower threshold (noise standard deviations) near an echo the map predicts", above=0.0

@@ -18,7 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.errors import SimulationError
-from sim.rir import Pulse, room_response
+from sim.diffuse import diffuse_tail, eyring_rt60
+from sim.rir import Pulse, pulse_taps, pulse_values, room_response
 from sim.room import PolygonRoom, ShoeboxRoom
 
 
@@ -53,17 +54,29 @@ class AcousticEngine(Protocol):
 
 @dataclass(frozen=True)
 class BuiltinEngine:
-    """McGovern's image sources (thesis A.2) drawn with Peterson's pulse (eq. 2.3)."""
+    """McGovern's image sources (thesis A.2) drawn with Peterson's pulse (eq. 2.3), and, if
+    `diffuse`, the diffuse tail of the orders they leave out (`sim.diffuse`)."""
 
     room: ShoeboxRoom
     image_order: int = 2
     pulse: Pulse = Pulse.PETERSON
+    diffuse: bool = False
 
     def rirs(self, source: NDArray[np.float64], microphones: NDArray[np.float64], fs: float, c: float,
              length: int | None, rng: np.random.Generator) -> NDArray[np.float64]:
-        """The (2n+1)^3 image sources' arrivals, gain r^order / distance (nothing drawn)."""
-        return room_response(self.room, source, microphones, fs=fs, c=c, n=self.image_order, pulse=self.pulse,
+        """The (2n+1)^3 image sources' arrivals, gain r^order / distance; the diffuse tail
+        drawn from `rng` (nothing drawn without it)."""
+        rirs = room_response(self.room, source, microphones, fs=fs, c=c, n=self.image_order, pulse=self.pulse,
                              length=length).rirs
+        if not self.diffuse:
+            return rirs
+        reflection = float(np.mean(self.room.reflection))
+        if length is None:  # the tail lasts until it has fallen 60 dB
+            rt60 = eyring_rt60(self.room.dimensions, 1.0 - reflection**2, c)
+            rirs = np.pad(rirs, ((0, 0), (0, max(0, int(rt60 * fs) - rirs.shape[1]))))
+        energy = float(np.sum(pulse_values(self.pulse, pulse_taps(self.pulse).astype(np.float64)) ** 2))
+        return rirs + diffuse_tail(rirs.shape[0], rirs.shape[1], fs, c, self.room.dimensions, reflection,
+                                   self.image_order, energy, rng)
 
 
 @dataclass(frozen=True)

@@ -59,3 +59,33 @@ def test_a_bad_floor_plan_is_one_line_and_exit_status_2(tmp_path, arguments, wor
 def test_polygon_without_height_is_refused(tmp_path, capsys):
     assert main(["explore", "--engine", "pyroomacoustics", "--room-polygon", "0,0;4,0;4,4", "--out", str(tmp_path / "r")]) == 2
     assert "--height" in capsys.readouterr().err
+
+
+L_SHAPE = "0,0;8,0;8,4;4,4;4,7;0,7"
+
+
+def test_the_l_shaped_room_is_mapped_round_its_reflex_corner(tmp_path, image_sources_only):
+    """One reflex corner at (4, 4): the walls behind it are heard only from where they are
+    visible. The robot follows the walls round the corner into the other leg (a wall is a
+    segment where it was heard, so the plane y = 4 is not in the way across the opening) and
+    maps all six walls, the floor and the ceiling."""
+    out = tmp_path / "l"
+    assert main(["explore", *image_sources_only, *FAST, "--room-polygon", L_SHAPE, "--steps", "330",
+                 "--odometry-noise", "0.02,2", "--snr-db", "30", "--seed", "1", "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    graph = report["backends"]["factor_graph"]
+    assert graph["walls_found"] == 8 and graph["false_walls"] == 0
+    assert graph["wall_offset_rmse_m"] < 0.005
+    planner = report["planner"]
+    assert planner["collisions"] == 0 and planner["min_clearance_m"] >= 0.5 and planner["perimeter_coverage"] >= 0.9
+    truth = np.loadtxt(out / "trajectory_truth.tum")[:, 1:3]
+    assert np.max(truth[:, 1]) > 4.5  # it went into the upper leg
+    # the wall y = 4 is drawn where it was heard, from x = 4 on, not across the opening
+    header, _, body = (out / "map.ply").read_text().partition("end_header\n")
+    count = int(header.split("element plane ")[1].split()[0])
+    vertices = int(header.split("element vertex ")[1].split()[0])
+    rows = [[float(v) for v in line.split()] for line in body.splitlines()[:vertices]]
+    planes = np.array([[float(v) for v in line.split()] for line in body.splitlines()[-count:]])
+    wall = int(np.argmin(np.abs(planes[:, 1] + 1.0) + np.abs(planes[:, 3] - 4.0)))
+    corners = np.array([r[:3] for r in rows if r[3] == 1 and int(r[4]) == wall])
+    assert corners[:, 0].min() > 3.5
