@@ -53,6 +53,8 @@ BUILTIN = lambda room: BuiltinEngine(ShoeboxRoom(room, 0.2))  # noqa: E731
 HYBRID = lambda room: HybridEngine(tuple(room), 0.2, 0.1)  # noqa: E731
 WORLDS = {
     "built-in, order 2": World(BUILTIN),
+    "built-in, order 6, reflection 0.9": World(lambda room: BuiltinEngine(ShoeboxRoom(room, 0.9), 6)),
+    "built-in, reflection 0.9, diffuse tail": World(lambda room: BuiltinEngine(ShoeboxRoom(room, 0.9), 2, diffuse=True)),
     "hybrid, broadband": World(HYBRID),
     "hybrid, 300-8000 Hz": World(HYBRID, (300.0, 8000.0)),
     "hybrid, 300-8000 Hz, 5 ms latency": World(HYBRID, (300.0, 8000.0), latency_samples=220),
@@ -61,6 +63,8 @@ WORLDS = {
     "built-in, microphones off by 1 mm": World(BUILTIN, microphone_error_m=1e-3),
     "built-in, off by 1 mm, 0.13-sample floor": World(BUILTIN, microphone_error_m=1e-3,
                                                       frontend=FrontendSettings(timing_floor_samples=0.13)),
+    "built-in, off by 1 mm, floor, no latency": World(BUILTIN, microphone_error_m=1e-3, frontend=FrontendSettings(
+        timing_floor_samples=0.13, max_latency_ms=0.0)),
     "built-in, air at 349 m/s (30 C)": World(BUILTIN, speed_of_sound=349.0),
     "built-in, 349 m/s, c measured": World(BUILTIN, speed_of_sound=349.0, frontend=FrontendSettings(estimate_speed_of_sound=True)),
 }
@@ -75,11 +79,19 @@ def random_pose(rng: np.random.Generator) -> tuple[np.ndarray, Pose]:
     return room, Pose(*start, rng.uniform(-np.pi, np.pi))
 
 
+def _placed(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    body = transducers(pose, DEFAULT_ARRAY)
+    return body.source, body.microphones
+
+
 def main(poses: int, seed: int, only: str = "") -> None:
     rng = np.random.default_rng(seed)
     cases = [random_pose(rng) for _ in range(poses)]
     sequence = mls(15)
     usable = AssociationSettings().min_confidence
+    # the compiled kernels load on the first call: once before anything is timed
+    observe_recording(record(fold_to_period(BUILTIN(cases[0][0]).rirs(*_placed(cases[0][1]), DEFAULT_ARRAY.fs, DEFAULT_ARRAY.c,
+                                                                      sequence.size, rng), sequence.size), sequence), sequence)
     for name, world in WORLDS.items():
         if only and only not in name:
             continue

@@ -80,14 +80,25 @@ def measure_direct_sound(rirs: NDArray[np.float64], array: ArrayGeometry, fs: fl
     return DirectSound(delays_samples=delays, bandwidth=bandwidth, model_misfit=misfit, latency_samples=latency)
 
 
+#: The direct sound supports a measured c only if the fit leaves at most this RMS residual
+#: (samples): 0.02 samples is 0.16 mm of path. Microphones off their nominal places by a
+#: millimetre leave some 0.1 sample, and would bend c by a percent (3 cm at a wall 3 m away).
+SPEED_FIT_TOLERANCE_SAMPLES = 0.02
+
+
 def estimate_speed_of_sound(direct_delays_samples: NDArray[np.float64], array: ArrayGeometry, fs: float,
-                            with_latency: bool = False) -> tuple[float, float]:
-    """Least-squares speed of sound (m/s) and latency (samples) from the direct-sound delays:
-    d_i = c t_i through the origin, or t_i = L + d_i / c with the latency L free (the array's
-    three distinct distances, 0.13 to 0.24 m, determine both)."""
+                            with_latency: bool = False) -> tuple[float, float, float]:
+    """Least-squares speed of sound (m/s) and latency (samples) from the direct-sound delays,
+    and the fit's RMS residual (samples): d_i = c t_i through the origin, or t_i = L + d_i / c
+    with the latency L free (the array's three distinct distances, 0.13 to 0.24 m, determine
+    both)."""
     distances = array.direct_distances_m
     times = direct_delays_samples / fs
     if not with_latency:
-        return float(np.sum(distances**2) / np.sum(distances * times)), 0.0
-    slope, intercept = np.polyfit(distances, times, 1)
-    return float(1.0 / slope), float(intercept * fs)
+        c = float(np.sum(distances**2) / np.sum(distances * times))
+        latency = 0.0
+    else:
+        slope, intercept = np.polyfit(distances, times, 1)
+        c, latency = float(1.0 / slope), float(intercept * fs)
+    residual = direct_delays_samples - (latency + distances * fs / c)
+    return c, latency, float(np.sqrt(np.mean(residual**2)))

@@ -24,7 +24,7 @@ from frontend.mls import deconvolve
 from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
 from frontend.pulse import timing_information
 from frontend.settings import FrontendMethod, FrontendSettings
-from frontend.direct_sound import estimate_speed_of_sound, measure_direct_sound
+from frontend.direct_sound import SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound
 from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
 
 #: How much of an RIR `observe_walls` needs at 44.1 kHz (186 ms): every path up to the default
@@ -231,8 +231,9 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     direct = measure_direct_sound(h, array, fs, c, max_latency)
     latency = direct.latency_samples
     if settings.estimate_speed_of_sound:
-        c, fitted = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
-        latency = fitted if max_latency > 0 else 0.0
+        measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
+        if residual <= SPEED_FIT_TOLERANCE_SAMPLES:  # else the array is not where it is said to be: keep c
+            c, latency = measured_c, (fitted if max_latency > 0 else 0.0)
     samples_per_metre = fs / c
     start = direct.delays_samples.max() + settings.min_echo_path_m * samples_per_metre
     end = int(np.ceil(settings.max_path_m * samples_per_metre + latency)) + 3

@@ -106,7 +106,8 @@ class FrontendSettings:
         low=0.0,
     )
     estimate_speed_of_sound: bool = setting(
-        False, "measure the speed of sound from the direct sound instead of assuming the array's (default method)"
+        False, "measure the speed of sound from the direct sound instead of assuming the array's (default method): "
+        "only for an array calibrated to 0.1 mm, as microphones 1 mm off bend it by up to 1.5 %"
     )
     max_latency_ms: float = setting(
         10.0, "the system's latency may reach this (ms): the direct sound shows it and it comes out of every echo "
