@@ -20,6 +20,8 @@ BANDWIDTH_ITERATIONS = 4
 GAUSS_NEWTON_ITERATIONS = 3
 CLUSTER_ITERATIONS = 5
 MAX_STEP_SAMPLES = 0.3
+#: Most pulses fitted jointly in one piece.
+MAX_CLUSTER_PULSES = 8
 #: Starts this far from an integer may belong to the neighbouring support.
 AMBIGUOUS_FRACTION = 0.3
 
@@ -237,10 +239,12 @@ def _fit_cluster(rir, t, a, bandwidth):
 @njit(cache=True)
 def _fit_runs(rir, initial_tau, tau, amplitude, cost, bandwidth):
     """Each run of pulses whose starts lie within a pulse width of the next (their supports
-    may share a sample) fitted jointly, in place."""
+    may share a sample) fitted jointly, in place. A run of more than MAX_CLUSTER_PULSES (a
+    reverberant room's dense tail, where the joint fit's cost grows as the cube of the run)
+    is fitted in consecutive pieces of at most that many."""
     n, begin = initial_tau.size, 0
     for end in range(1, n + 1):
-        if end < n and initial_tau[end] - initial_tau[end - 1] <= 2 * HALF_WIDTH + 1:
+        if end < n and initial_tau[end] - initial_tau[end - 1] <= 2 * HALF_WIDTH + 1 and end - begin < MAX_CLUSTER_PULSES:
             continue
         if end - begin >= 2:
             t, a = tau[begin:end].copy(), amplitude[begin:end].copy()
