@@ -9,7 +9,8 @@ RMS, usable observations matching no wall per pose, and the frontend's time per 
 
 Then the transducers and the air: a system latency (looked for in the direct sound, and not),
 microphones off their nominal places, air faster than the robot assumes (c assumed, and c
-measured from the direct sound).
+measured from the direct sound); an exponential sine sweep beside the MLS, through a loudspeaker
+that distorts.
 
     .venv/bin/python benchmarks/bench_real_rooms.py [POSES] [SEED] [WORLD NAME CONTAINS]
 
@@ -26,13 +27,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from frontend import observe_recording
+from scipy.signal import fftconvolve
+
+from frontend import observe_recording, observe_walls
 from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from frontend.mls import mls
+from frontend.observe import RESPONSE_SAMPLES
 from frontend.settings import FrontendSettings
-from sim import Pose, ShoeboxRoom, record, transducers
+from frontend.sweep import deconvolve_sweep, exponential_sweep
+from sim import Pose, ShoeboxRoom, add_noise, record, transducers
 from sim.engines import BuiltinEngine, HybridEngine, transducer_band
+from sim.loudspeaker import distorted
 from sim.recording import fold_to_period
 from slam.association import AssociationSettings
 from slam.phantoms import explained_as_image
@@ -47,8 +53,12 @@ class World:
     microphone_error_m: float = 0.0
     speed_of_sound: float = DEFAULT_ARRAY.c  # the air's; the robot assumes 343
     frontend: FrontendSettings = FrontendSettings()
+    sweep: bool = False  # an exponential sine sweep instead of the MLS
+    distortion: float | None = None  # the loudspeaker's (sim.loudspeaker; 0: its low-pass alone); None: ideal
 
 
+#: The sweep lasts as long as an MLS-15 period.
+SWEEP = exponential_sweep(50.0, 20000.0, 32767 / DEFAULT_ARRAY.fs, DEFAULT_ARRAY.fs)
 BUILTIN = lambda room: BuiltinEngine(ShoeboxRoom(room, 0.2))  # noqa: E731
 HYBRID = lambda room: HybridEngine(tuple(room), 0.2, 0.1)  # noqa: E731
 WORLDS = {
@@ -66,6 +76,13 @@ WORLDS = {
     "built-in, off by 1 mm, floor, no latency": World(BUILTIN, microphone_error_m=1e-3, frontend=FrontendSettings(
         timing_floor_samples=0.13, max_latency_ms=0.0)),
     "built-in, air at 349 m/s (30 C)": World(BUILTIN, speed_of_sound=349.0),
+    "built-in, sweep": World(BUILTIN, sweep=True),
+    "built-in, MLS, loudspeaker low-pass, no distortion": World(BUILTIN, distortion=0.0),
+    "built-in, sweep, loudspeaker low-pass, no distortion": World(BUILTIN, sweep=True, distortion=0.0),
+    "built-in, MLS, loudspeaker 2 % distortion": World(BUILTIN, distortion=0.02),
+    "built-in, sweep, loudspeaker 2 % distortion": World(BUILTIN, sweep=True, distortion=0.02),
+    "built-in, MLS, loudspeaker 10 % distortion": World(BUILTIN, distortion=0.1),
+    "built-in, sweep, loudspeaker 10 % distortion": World(BUILTIN, sweep=True, distortion=0.1),
     "built-in, 349 m/s, c measured": World(BUILTIN, speed_of_sound=349.0, frontend=FrontendSettings(estimate_speed_of_sound=True)),
 }
 NEAR_M = 4.0
@@ -95,7 +112,7 @@ def main(poses: int, seed: int, only: str = "") -> None:
     for name, world in WORLDS.items():
         if only and only not in name:
             continue
-        heard, near, offsets, angles, false, images, times = 0, 0, [], [], 0, 0, []
+        found, near, offsets, angles, false, images, times = 0, 0, [], [], 0, 0, []
         refused: list[str] = []
         for index, (room, pose) in enumerate(cases):
             engine = world.engine(room)
@@ -107,11 +124,20 @@ def main(poses: int, seed: int, only: str = "") -> None:
             if world.band is not None:
                 rirs = transducer_band(rirs, DEFAULT_ARRAY.fs, world.band)
             rirs = np.concatenate([np.zeros((4, world.latency_samples)), rirs], axis=1)
-            recording = record(fold_to_period(rirs, sequence.size), sequence, snr_db=30.0, rng=draw)
+            if world.sweep:  # played once; the recording holds it and the room's tail
+                played = SWEEP.signal if world.distortion is None else distorted(SWEEP.signal, DEFAULT_ARRAY.fs, world.distortion, periodic=False)
+                recording = add_noise(fftconvolve(rirs, played[None, :], axes=1), 30.0, draw)
+            else:
+                played = sequence if world.distortion is None else distorted(sequence, DEFAULT_ARRAY.fs, world.distortion, periodic=True)
+                recording = record(fold_to_period(rirs, sequence.size), played, snr_db=30.0, rng=draw)
             began = time.perf_counter()
             try:
-                observations = [o for o in observe_recording(recording, sequence, settings=world.frontend)
-                                if o.first_order_confidence >= usable]
+                if world.sweep:
+                    responses = deconvolve_sweep(recording, SWEEP, RESPONSE_SAMPLES)
+                    heard = observe_walls(responses, DEFAULT_ARRAY.fs, settings=world.frontend)
+                else:
+                    heard = observe_recording(recording, sequence, settings=world.frontend)
+                observations = [o for o in heard if o.first_order_confidence >= usable]
             except AcousticSlamError as exc:  # the frontend refuses a recording it cannot read
                 refused.append(str(exc))
                 observations = []
@@ -134,14 +160,14 @@ def main(poses: int, seed: int, only: str = "") -> None:
                     images += bool(explained_as_image(world_image, body.source, truth, 0.1, max_order=3))
             within = {w for w in range(6) if distances[w] <= NEAR_M}
             near += len(within)
-            heard += len(within & matched)
+            found += len(within & matched)
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
-        print(f"{name:42s}: walls within 4 m heard usable {100 * heard / max(near, 1):5.1f} % ({heard} of {near}), "
+        print(f"{name:52s}: walls within 4 m heard usable {100 * found / max(near, 1):5.1f} % ({found} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
               f"{false / poses:4.2f} ({images / poses:4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms",
               flush=True)
         if refused:
-            print(f"{'':42s}  refused {len(refused)} of {poses} poses: {refused[0]}")
+            print(f"{'':52s}  refused {len(refused)} of {poses} poses: {refused[0]}")
 
 
 if __name__ == "__main__":

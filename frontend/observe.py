@@ -24,6 +24,7 @@ from frontend.mls import deconvolve
 from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
 from frontend.pulse import timing_information
 from frontend.settings import FrontendMethod, FrontendSettings
+from frontend.equalizer import equalize
 from frontend.direct_sound import SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound
 from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
 
@@ -229,6 +230,10 @@ def thesis_wall_point_covariance(ranges_m: NDArray[np.float64], edge_m: float, r
 def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_planes):
     max_latency = int(np.ceil(settings.max_latency_ms * 1e-3 * fs))
     direct = measure_direct_sound(h, array, fs, c, max_latency)
+    if settings.equalize_misfit is not None and direct.model_misfit > settings.equalize_misfit:
+        # the chain's pulse is not the model's: equalize it with its own direct sound, then look again
+        h, _ = equalize(h, direct.delays_samples)
+        direct = measure_direct_sound(h, array, fs, c, max_latency)
     latency = direct.latency_samples
     if settings.estimate_speed_of_sound:
         measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)

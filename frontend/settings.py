@@ -109,6 +109,10 @@ class FrontendSettings:
         False, "measure the speed of sound from the direct sound instead of assuming the array's (default method): "
         "only for an array calibrated to 0.1 mm, as microphones 1 mm off bend it by up to 1.5 %"
     )
+    equalize_misfit: float | None = setting(
+        0.01, "equalize the transducer chain with its own direct sound when the pulse model misfits that "
+        "direct sound by more than this (RMS residual over amplitude; default method); unset: never", low=0.0,
+    )
     max_latency_ms: float = setting(
         10.0, "the system's latency may reach this (ms): the direct sound shows it and it comes out of every echo "
         "(default method; 0: none assumed)", low=0.0,

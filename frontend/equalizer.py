@@ -1,0 +1,54 @@
+"""Equalizing the transducer chain with its own direct sound.
+
+The direct sound is the measured system response itself: the loudspeaker, the microphones and
+the converters, seen over the array's fixed, known distances. Where it is not the pulse the
+frontend models (sinc(B (k - tau)): a band-passed chain rings, a sweep's deconvolution leaves
+its own shape), each channel is filtered by target / measured, with the target a sinc pulse at
+the direct sound's own delay and amplitude over the band the chain passes, and the division
+regularized where the chain passes little (Wiener). Every arrival goes through the same chain,
+so every echo comes out as the pulse the frontend models, at its own time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: The direct sound is taken this many samples before and after its arrival, the end tapered.
+BEFORE_SAMPLES = 8
+AFTER_SAMPLES = 56
+#: The chain passes the band where the direct sound's spectrum is above this fraction of its
+#: peak; the division is regularized by this fraction of the peak power.
+PASSBAND_FRACTION = 0.1
+REGULARIZATION = 1e-2
+
+
+def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+    """The RIRs (M, N) with each channel's chain equalized to a sinc pulse, and that pulse's
+    bandwidth B (as a fraction of the Nyquist band), given each channel's direct-sound delay
+    (samples)."""
+    m, n = rirs.shape
+    spectra = np.fft.rfft(rirs, axis=1)
+    frequency = np.fft.rfftfreq(n)  # cycles per sample, 0 .. 0.5
+    window = np.zeros((m, n))
+    taper = np.hanning(2 * AFTER_SAMPLES)[AFTER_SAMPLES:]
+    for channel, delay in enumerate(direct_delays):
+        start = max(int(np.floor(delay)) - BEFORE_SAMPLES, 0)
+        stop = min(int(np.floor(delay)) + AFTER_SAMPLES, n)
+        shape = np.ones(stop - start)
+        tail = stop - (int(np.floor(delay)))
+        shape[-tail:] = taper[:tail]
+        window[channel, start:stop] = rirs[channel, start:stop] * shape
+    direct = np.fft.rfft(window, axis=1)
+    power = np.abs(direct) ** 2
+    mean_power = np.mean(power, axis=0)
+    passes = mean_power >= PASSBAND_FRACTION**2 * mean_power.max()
+    top = float(frequency[np.flatnonzero(passes)[-1]])
+    bandwidth = min(2.0 * top, 1.0)
+    out = np.empty_like(rirs)
+    for channel, delay in enumerate(direct_delays):
+        amplitude = np.abs(direct[channel]).max()
+        target = np.where(frequency <= top, amplitude, 0.0) * np.exp(-2j * np.pi * frequency * delay) / bandwidth
+        gain = target * np.conj(direct[channel]) / (power[channel] + REGULARIZATION * power[channel].max())
+        out[channel] = np.fft.irfft(spectra[channel] * gain, n)
+    return out, bandwidth

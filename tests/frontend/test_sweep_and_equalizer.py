@@ -1,0 +1,78 @@
+"""The exponential sweep against the MLS under a distorting loudspeaker, and the chain's
+equalization by its own direct sound."""
+
+import numpy as np
+import pytest
+from scipy.signal import fftconvolve
+
+from frontend import impulse_responses, observe_walls
+from frontend.array import DEFAULT_ARRAY
+from frontend.direct_sound import measure_direct_sound
+from frontend.equalizer import equalize
+from frontend.mls import mls
+from frontend.sweep import deconvolve_sweep, exponential_sweep
+from sim import Pose, ShoeboxRoom, record, transducers
+from sim.engines import BuiltinEngine, transducer_band
+from sim.loudspeaker import distorted
+
+FS = 44100.0
+
+
+def test_the_sweep_deconvolves_a_sparse_response():
+    sweep = exponential_sweep(50.0, 20000.0, 0.5, FS)
+    h = np.zeros(3000)
+    h[[120, 700, 2100]] = [1.0, -0.4, 0.2]
+    responses = deconvolve_sweep(fftconvolve(h, sweep.signal)[None, :], sweep, 3000)[0]
+    np.testing.assert_allclose(responses[[120, 700, 2100]], [1.0, -0.4, 0.2], atol=2e-3)
+    far = np.ones(3000, bool)
+    for k in (120, 700, 2100):  # the band-limited pulse's own sidelobes aside
+        far[k - 10 : k + 11] = False
+    assert np.max(np.abs(responses[far])) < 0.03
+
+
+def test_distortion_stays_out_of_the_sweeps_response_and_spikes_the_mls():
+    """One arrival at sample 600 through a distorting loudspeaker: the sweep's harmonics come
+    out before its linear response, so the kept response is clean up to the arrival; the MLS
+    spreads the distortion over the whole response."""
+    h = np.zeros(4000)
+    h[600] = 1.0
+    sweep = exponential_sweep(50.0, 20000.0, 32767 / FS, FS)
+    assert sweep.harmonic_lead_samples(2) > 3000  # the second harmonic lands well before sample 0
+    clean = deconvolve_sweep(fftconvolve(h, distorted(sweep.signal, FS, 0.0, periodic=False))[None, :], sweep, 4000)[0]
+    dirty = deconvolve_sweep(fftconvolve(h, distorted(sweep.signal, FS, 0.1, periodic=False))[None, :], sweep, 4000)[0]
+    before = slice(0, 590)
+    assert np.max(np.abs(dirty[before])) < 0.02 * np.max(np.abs(dirty))
+    assert np.max(np.abs(dirty[before] - clean[before])) < 0.01 * np.max(np.abs(clean))
+    sequence = mls(15)
+    spiky = impulse_responses(record(h[None, :], distorted(sequence, FS, 0.1, periodic=True)), sequence)[0]
+    linear = impulse_responses(record(h[None, :], distorted(sequence, FS, 0.0, periodic=True)), sequence)[0]
+    assert np.max(np.abs(spiky[:590] - linear[:590])) > 10 * np.max(np.abs(dirty[before] - clean[before]))
+
+
+def test_a_band_passed_chain_is_equalized_to_the_pulse_model():
+    """A 300-8000 Hz Butterworth chain: the sinc model misfits its direct sound by some 10 %;
+    equalized by that direct sound it fits to within 1 %, and the walls come out within a
+    millimetre, at their own times (the equalizer adds no delay)."""
+    room = ShoeboxRoom((6.0, 5.0, 3.0), 0.5)
+    pose = Pose(2.0, 1.6, 1.3, 0.4)
+    body = transducers(pose, DEFAULT_ARRAY)
+    rirs = BuiltinEngine(room).rirs(body.source, body.microphones, FS, 343.0, 8192, np.random.default_rng(0))
+    passed = transducer_band(rirs, FS, (300.0, 8000.0))
+    before = measure_direct_sound(passed, DEFAULT_ARRAY, FS, 343.0)
+    assert before.model_misfit > 0.05
+    equalized, bandwidth = equalize(passed, before.delays_samples)
+    after = measure_direct_sound(equalized, DEFAULT_ARRAY, FS, 343.0)
+    assert after.model_misfit < 0.01 and 0.36 < bandwidth < 0.6  # the chain is 20 dB down at 8 to 13 kHz
+    np.testing.assert_allclose(after.delays_samples, before.delays_samples, atol=0.5)
+    truth = room.planes
+    normals, offsets = truth[:, :3] @ pose.rotation, truth[:, :3] @ pose.position + truth[:, 3]
+    errors, unmatched = {}, 0
+    for o in observe_walls(passed, FS):
+        if o.first_order_confidence < 0.5:
+            continue
+        wall = int(np.argmax(normals @ o.normal))
+        if normals[wall] @ o.normal > np.cos(np.deg2rad(5.0)) and abs(o.offset_m - offsets[wall]) < 0.1:
+            errors[wall] = abs(o.offset_m - offsets[wall])
+        else:
+            unmatched += 1  # an echo off two walls, for the backend's phantom tests
+    assert len(errors) >= 3 and max(errors.values()) < 1e-3 and unmatched <= 3
