@@ -17,7 +17,7 @@ from evaluation.result import BackendRun, ExplorationResult, FirstStep, PlannerS
 from evaluation.scoring import min_clearance, perimeter_coverage, place_points, score_backend
 from evaluation.settings import Excitation, Settings
 from evaluation.simulated_world import SimulatedWorld
-from frontend import impulse_responses, mls, observe_walls
+from frontend import ExcitationSignal, exponential_sweep, impulse_responses, mls, observe_walls
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from sim import OdometryNoise, PolygonRoom, Pose, ShoeboxRoom
@@ -28,12 +28,21 @@ from slam.geometry import PlanarMotion
 from slam.loop import World, run_online
 
 
-def simulated_world(settings: Settings) -> tuple[SimulatedWorld, NDArray[np.float64] | None]:
+#: The exponential sweep's band (Hz).
+SWEEP_BAND_HZ = (50.0, 20000.0)
+
+
+def simulated_world(settings: Settings) -> tuple[SimulatedWorld, ExcitationSignal]:
     """The simulator of `settings.scenario`, and the excitation it plays (None: ideal)."""
     scenario = settings.scenario
     room = scenario.world_room()
     start = Pose(*scenario.start, np.deg2rad(scenario.heading_deg))
-    excitation = mls(scenario.mls_order) if scenario.excitation is Excitation.MLS else None
+    excitation: ExcitationSignal = None
+    if scenario.excitation is Excitation.MLS:
+        excitation = mls(scenario.mls_order)
+    elif scenario.excitation is Excitation.SWEEP:  # as long as the MLS period, over the audible band
+        excitation = exponential_sweep(SWEEP_BAND_HZ[0], SWEEP_BAND_HZ[1], (2**scenario.mls_order - 1) / DEFAULT_ARRAY.fs,
+                                       DEFAULT_ARRAY.fs)
     engine: AcousticEngine
     if isinstance(room, ShoeboxRoom) and scenario.engine is Engine.BUILTIN:
         engine = BuiltinEngine(room, scenario.image_order, diffuse=scenario.diffuse_tail)
@@ -45,6 +54,7 @@ def simulated_world(settings: Settings) -> tuple[SimulatedWorld, NDArray[np.floa
         odometry_noise=OdometryNoise(*scenario.odometry_noise), rng=np.random.default_rng(scenario.seed), engine=engine,
         band_hz=scenario.transducer_band, latency_samples=int(round(scenario.latency_ms * 1e-3 * DEFAULT_ARRAY.fs)),
         microphone_error_m=scenario.microphone_error_mm * 1e-3, speed_of_sound=scenario.speed_of_sound,
+        loudspeaker_distortion=scenario.loudspeaker_distortion,
     )
     return world, excitation
 
@@ -74,7 +84,7 @@ def run_world(
     world: World,
     steps: int,
     array: ArrayGeometry,
-    excitation: NDArray[np.float64] | None,
+    excitation: ExcitationSignal,
     room: Room | None,
     truth: Callable[[], NDArray[np.float64]],
     collisions: Callable[[], int | None],
@@ -92,7 +102,7 @@ def run_world(
         Moves (steps + 1 measurements).
     array : ArrayGeometry
         The robot's array as the world has it.
-    excitation : (N,) array or None
+    excitation : (N,) array, Sweep or None
         What the world's recordings must be deconvolved by (None: they are RIRs).
     room : ShoeboxRoom, PolygonRoom or None
         The true room, for scoring walls and the planner (None: the trajectories are scored

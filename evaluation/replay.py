@@ -23,10 +23,11 @@ from evaluation.result import ExplorationResult
 from evaluation.settings import Settings, apply_mapping, to_dict
 from evaluation.simulated_world import SimulatedWorld
 from evaluation.sofa_dataset import DatasetInfo, DatasetWriter, is_our_dataset, open_dataset
-from frontend import impulse_responses
+from frontend import ExcitationSignal, impulse_responses
 from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from frontend.observe import RESPONSE_SAMPLES
+from frontend.sweep import Sweep
 from sim import ShoeboxRoom
 from sim.room import Room
 from slam.geometry import PlanarMotion
@@ -36,7 +37,7 @@ class RecordingWorld:
     """The simulator, with every measurement's RIRs and true pose and every move's odometry
     written to a dataset as the run goes."""
 
-    def __init__(self, world: SimulatedWorld, excitation: NDArray[np.float64] | None, writer: DatasetWriter, samples: int):
+    def __init__(self, world: SimulatedWorld, excitation: ExcitationSignal, writer: DatasetWriter, samples: int):
         self._world, self._excitation, self._writer, self._samples = world, excitation, writer, samples
         self._index = 0
 
@@ -75,7 +76,7 @@ def record(settings: Settings, path: Path, progress: Callable[[int], None] | Non
     """
     with output_file(Path(path), is_our_dataset, "SOFA dataset") as partial:
         world, excitation = simulated_world(settings)
-        samples = RESPONSE_SAMPLES if excitation is None else min(RESPONSE_SAMPLES, excitation.size)
+        samples = RESPONSE_SAMPLES if excitation is None or isinstance(excitation, Sweep) else min(RESPONSE_SAMPLES, excitation.size)
         # SOFA's RoomCornerA/B describe a box; a polygon room travels in the settings it carries
         corners = world.room.dimensions if isinstance(world.room, ShoeboxRoom) else None
         writer = DatasetWriter(partial, settings.scenario.steps + 1, DEFAULT_ARRAY, samples, corners, to_dict(settings))

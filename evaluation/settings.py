@@ -34,10 +34,12 @@ from slam.planner import PlannerSettings
 
 
 class Excitation(enum.Enum):
-    """What the loudspeaker plays: a maximum length sequence, or the ideal impulse (whose
-    recording is the RIR itself)."""
+    """What the loudspeaker plays: a maximum length sequence, an exponential sine sweep as
+    long as its period (50 Hz to 20 kHz), or the ideal impulse (whose recording is the RIR
+    itself)."""
 
     MLS = "mls"
+    SWEEP = "sweep"
     IDEAL = "ideal"
 
 
@@ -104,6 +106,10 @@ class Scenario:
                                 low=0, high=20)
     rays: int = setting(2000, "pyroomacoustics: rays traced from the loudspeaker at every step (0: image sources only)",
                         low=0)
+    loudspeaker_distortion: float | None = setting(
+        None, "simulated loudspeaker: its low-pass (4 kHz) and this much harmonic distortion (0.02: 2 %); unset: ideal",
+        low=0.0, high=1.0, flag="--loudspeaker-distortion",
+    )
     latency_ms: float = setting(0.0, "simulated system latency: every arrival this much later (ms, whole samples)",
                                 low=0.0, high=100.0, flag="--latency")
     microphone_error_mm: float = setting(

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import fftconvolve
 
+from frontend import ExcitationSignal, Sweep
 from frontend.array import ArrayGeometry
-from sim import MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, SimulationError, execute_move, record, transducers
-from sim.room import Room
+from sim import (MoveCommand, OdometryNoise, Pose, Pulse, ShoeboxRoom, SimulationError, add_noise, execute_move, record,
+                 transducers)
 from sim.engines import AcousticEngine, BuiltinEngine, transducer_band
+from sim.loudspeaker import distorted
 from sim.recording import fold_to_period
+from sim.room import Room
 from slam.geometry import PlanarMotion
 
 
@@ -24,7 +28,7 @@ class SimulatedWorld:
         start: Pose,
         array: ArrayGeometry,
         *,
-        excitation: NDArray[np.float64] | None,
+        excitation: ExcitationSignal,
         snr_db: float | None,
         odometry_noise: OdometryNoise,
         rng: np.random.Generator,
@@ -35,6 +39,7 @@ class SimulatedWorld:
         latency_samples: int = 0,
         microphone_error_m: float = 0.0,
         speed_of_sound: float | None = None,
+        loudspeaker_distortion: float | None = None,
     ):
         self.room = room
         self.array = array
@@ -51,6 +56,14 @@ class SimulatedWorld:
         self._engine = engine
         self._band = band_hz
         self._latency = int(latency_samples)
+        # what the loudspeaker radiates when driven with the excitation
+        self._played: NDArray[np.float64] | None = None
+        if isinstance(excitation, Sweep):
+            self._played = excitation.signal
+        elif excitation is not None:
+            self._played = excitation
+        if self._played is not None and loudspeaker_distortion is not None:
+            self._played = distorted(self._played, array.fs, loudspeaker_distortion, periodic=not isinstance(excitation, Sweep))
         self._c = array.c if speed_of_sound is None else float(speed_of_sound)
         # where the microphones really are: off their nominal places by a fixed error, drawn once
         self._microphone_error = rng.normal(0.0, microphone_error_m, (array.n_microphones, 3)) if microphone_error_m > 0 else None
@@ -69,16 +82,20 @@ class SimulatedWorld:
         if self._microphone_error is not None:
             c, s = np.cos(self.pose.heading), np.sin(self.pose.heading)
             microphones = microphones + self._microphone_error @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-        period = None if self._excitation is None else self._excitation.size
+        period = None if self._excitation is None or isinstance(self._excitation, Sweep) else self._excitation.size
         length = period if isinstance(self._engine, BuiltinEngine) else None
         rirs = self._engine.rirs(body.source, microphones, self.array.fs, self._c, length, self._rng)
         if self._band is not None:
             rirs = transducer_band(rirs, self.array.fs, self._band)
         if self._latency:  # the recording starts late: every arrival comes that many samples later
             rirs = np.concatenate([np.zeros((rirs.shape[0], self._latency)), rirs], axis=1)
+        if isinstance(self._excitation, Sweep):  # played once: the sweep and the room's tail
+            assert self._played is not None
+            heard = fftconvolve(rirs, self._played[None, :], axes=1)
+            return heard if self._snr_db is None else add_noise(heard, self._snr_db, self._rng)
         if period is not None:
             rirs = fold_to_period(rirs, period)
-        return record(rirs, self._excitation, snr_db=self._snr_db, rng=self._rng)
+        return record(rirs, self._played, snr_db=self._snr_db, rng=self._rng)
 
     def move(self, forward_m: float, turn_rad: float) -> PlanarMotion:
         """Turn, then drive, with the wheels' errors; returns what the odometry reports."""

@@ -25,6 +25,7 @@ from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
 from frontend.pulse import timing_information
 from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.equalizer import equalize
+from frontend.sweep import Sweep, deconvolve_sweep
 from frontend.direct_sound import SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound
 from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
 
@@ -145,7 +146,12 @@ def observe_walls(
     return _observe_default(h, fs, c, array, settings, expected_planes)
 
 
-def impulse_responses(recording: ArrayLike, excitation: NDArray[np.float64] | None) -> NDArray[np.float64]:
+#: What the loudspeaker played: one MLS period (periodic), a sweep (once), or None (the
+#: recording is the RIR itself).
+ExcitationSignal = NDArray[np.float64] | Sweep | None
+
+
+def impulse_responses(recording: ArrayLike, excitation: ExcitationSignal) -> NDArray[np.float64]:
     """The RIRs the ears work on: the first RESPONSE_SAMPLES samples (all, for a shorter
     period) of each channel's recording deconvolved by the excitation, or the recording
     itself when `excitation` is None.
@@ -153,9 +159,9 @@ def impulse_responses(recording: ArrayLike, excitation: NDArray[np.float64] | No
     Parameters
     ----------
     recording : (M, N) array
-        One steady-state period per microphone.
-    excitation : (N,) array or None
-        The periodic excitation played (an MLS period).
+        One steady-state period per microphone (MLS), or the sweep and the room's tail.
+    excitation : (N,) array, Sweep or None
+        The periodic excitation played (an MLS period), or the sweep played once.
 
     Returns
     -------
@@ -163,12 +169,14 @@ def impulse_responses(recording: ArrayLike, excitation: NDArray[np.float64] | No
     """
     if excitation is None:
         return np.asarray(recording, dtype=np.float64)
+    if isinstance(excitation, Sweep):
+        return deconvolve_sweep(recording, excitation, RESPONSE_SAMPLES)
     return deconvolve(recording, excitation, rir_samples=min(RESPONSE_SAMPLES, np.asarray(excitation).size))
 
 
 def observe_recording(
     recording: ArrayLike,
-    excitation: NDArray[np.float64] | None,
+    excitation: ExcitationSignal,
     *,
     array: ArrayGeometry = DEFAULT_ARRAY,
     settings: FrontendSettings | None = None,
@@ -181,8 +189,8 @@ def observe_recording(
     recording : (4, N) array
         One steady-state period of each microphone's recording of `excitation`, or the RIRs
         themselves when `excitation` is None (the ideal impulse).
-    excitation : (N,) array or None
-        The periodic excitation played (an MLS period), or None.
+    excitation : (N,) array, Sweep or None
+        The periodic excitation played (an MLS period), the sweep, or None.
     array : ArrayGeometry
         The array, its sample rate (Hz) and assumed speed of sound (m/s).
     settings : FrontendSettings, optional

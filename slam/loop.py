@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from frontend import observe_recording
+from frontend import ExcitationSignal, observe_recording
 from frontend.array import ArrayGeometry
 from frontend.settings import FrontendSettings
 from slam.backends import Backend
@@ -71,7 +71,7 @@ def run_online(
     steps: int,
     *,
     array: ArrayGeometry,
-    excitation: NDArray[np.float64] | None,
+    excitation: ExcitationSignal,
     frontend: FrontendSettings | None = None,
     planner: PlannerSettings | None = None,
     progress: Callable[[int], None] | None = None,
@@ -90,8 +90,8 @@ def run_online(
         How many moves (the first `planner.start_listens` of them stand still at the start).
     array : ArrayGeometry
         The robot's array, sample rate and speed of sound.
-    excitation : (N,) array or None
-        The played period (None: the recordings are the RIRs).
+    excitation : (N,) array, Sweep or None
+        The played MLS period or sweep (None: the recordings are the RIRs).
     frontend, planner : settings of the ears and of the planner.
     progress : callable, optional
         Called with the step index after every move.

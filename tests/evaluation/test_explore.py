@@ -193,3 +193,17 @@ def test_animate_writes_a_gif_with_a_frame_every_few_steps(tmp_path):
         gif.seek(gif.n_frames - 1)
         last = np.asarray(gif.convert("L"))
     assert last.std() > 0  # not blank
+
+
+def test_a_sweep_hears_walls_through_a_distorting_loudspeaker_where_the_mls_hears_none(tmp_path):
+    """`--excitation sweep` end to end, against the MLS, both through a loudspeaker with 5 %
+    harmonic distortion: the MLS's response fills with distortion spikes and no wall is
+    confirmed; the sweep's harmonics fall before the direct sound."""
+    common = ["--room", "6,5,3", "--start", "1.5,1.5,1.2", "--steps", "50", "--snr-db", "30",
+              "--loudspeaker-distortion", "0.05", "--backend", "factor-graph"]
+    assert main(["explore", *common, "--excitation", "sweep", "--out", str(tmp_path / "sweep")]) == 0
+    assert main(["explore", *common, "--excitation", "mls", "--out", str(tmp_path / "mls")]) == 0
+    sweep = json.loads((tmp_path / "sweep" / "report.json").read_text())["backends"]["factor_graph"]
+    mls = json.loads((tmp_path / "mls" / "report.json").read_text())["backends"]["factor_graph"]
+    assert sweep["walls_found"] >= 3 and sweep["false_walls"] == 0 and sweep["wall_offset_rmse_m"] < 0.01
+    assert mls["walls_found"] == 0
