@@ -33,6 +33,7 @@ from frontend.direct_sound import measure_direct_sound  # noqa: E402
 from frontend.peaks import noise_sigma  # noqa: E402
 from frontend.settings import FrontendMethod, FrontendSettings  # noqa: E402
 from sim.engines import Engine  # noqa: E402
+from tools.readme_markers import replace_between  # noqa: E402
 
 SNR_DB = (0.0, 10.0, 20.0, 30.0)
 ODOMETRY_PERCENT = (0.0, 1.0, 2.0, 5.0)
@@ -101,13 +102,8 @@ def main(steps: int) -> None:
         rows = list(pool.map(cell, grid))
     text = table(rows)
     print(text)
-    readme = ROOT / "README.md"
-    content = readme.read_text()
-    head, _, rest = content.partition(BEGIN)
-    if BEGIN not in content or END not in rest:
-        raise SystemExit(f"README.md lacks the markers {BEGIN} ... {END}")
-    readme.write_text(f"{head}{BEGIN}\n{text}\n{END}{rest.partition(END)[2]}")
-    print(f"rewrote {readme} between the markers")
+    replace_between(ROOT / "README.md", BEGIN, END, text)
+    print("rewrote README.md between the markers")
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from evaluation.explore import explore  # noqa: E402
 from evaluation.reproduce import format_tables, write_reproduction  # noqa: E402
 from evaluation.settings import Scenario, Settings  # noqa: E402
 from sim.engines import Engine  # noqa: E402
+from tools.readme_markers import replace_between  # noqa: E402
 
 #: The README's L-shaped room: pyroomacoustics' hybrid engine, absorption 0.2, scattering 0.1.
 L_ROOM = Scenario(engine=Engine.PYROOMACOUSTICS, room_polygon=((0.0, 0.0), (8.0, 0.0), (8.0, 4.0), (4.0, 4.0), (4.0, 7.0), (0.0, 7.0)), height=3.0,
@@ -40,14 +41,8 @@ def main() -> None:
         shutil.copyfile(Path(scratch) / "explore" / "map.png", RESULTS / "map.png")
         explore(Settings(L_ROOM), Path(scratch) / "l_room")
         shutil.copyfile(Path(scratch) / "l_room" / "map.png", RESULTS / "l_room.png")
-    readme = ROOT / "README.md"
-    text = readme.read_text()
-    head, _, rest = text.partition(BEGIN)
-    _, _, tail = rest.partition(END)
-    if BEGIN not in text or END not in rest:
-        raise SystemExit(f"README.md lacks the markers {BEGIN} ... {END}")
-    readme.write_text(f"{head}{BEGIN}\n{format_tables(tables, markdown=True)}\n{END}{tail}")
-    print(f"rewrote {readme} between the markers, and {RESULTS}/figure_4_16.png, map.png, l_room.png")
+    replace_between(ROOT / "README.md", BEGIN, END, format_tables(tables, markdown=True))
+    print(f"rewrote README.md between the markers, and {RESULTS}/figure_4_16.png, map.png, l_room.png")
 
 
 if __name__ == "__main__":
