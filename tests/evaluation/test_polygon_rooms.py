@@ -89,3 +89,17 @@ def test_the_l_shaped_room_is_mapped_round_its_reflex_corner(tmp_path, image_sou
     wall = int(np.argmin(np.abs(planes[:, 1] + 1.0) + np.abs(planes[:, 3] - 4.0)))
     corners = np.array([r[:3] for r in rows if r[3] == 1 and int(r[4]) == wall])
     assert corners[:, 0].min() > 3.5
+
+
+def test_a_recording_in_a_polygon_room_is_scored_against_its_floor_plan(tmp_path, image_sources_only):
+    """SOFA's RoomCornerA/B describe a box: a polygon room travels in the dataset's settings,
+    and `evaluate` scores the walls against it."""
+    dataset = tmp_path / "pentagon.sofa"
+    assert main(["record", *image_sources_only, *FAST, "--room-polygon", PENTAGON, "--steps", "40",
+                 "--out", str(dataset)]) == 0
+    out = tmp_path / "replay"
+    assert main(["evaluate", str(dataset), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    graph = report["backends"]["factor_graph"]
+    assert graph["walls_found"] >= 5 and graph["false_walls"] == 0
+    assert report["planner"]["min_clearance_m"] is not None
