@@ -9,7 +9,7 @@ heading +x; one MLS-15 period a step; odometry "k %" is k % of the distance and 
 metre driven; STEPS moves (default 200, the first 20 listening). The bound is one look's, for
 the wall followed at 1.5 m, from the echo SNR measured on the run's first recording (the
 deconvolved response's noise floor and that wall's echo amplitude). Two runs a cell, on two
-processes; about ten minutes. Rewrites README.md between `<!-- accuracy:begin -->` and
+processes; about 25 minutes here. Rewrites README.md between `<!-- accuracy:begin -->` and
 `<!-- accuracy:end -->`.
 """
 
