@@ -125,6 +125,13 @@ def _difference(ideal: dict[str, Any], mls: dict[str, Any], mode: str) -> dict[s
             f"{mode}_ratio": samples_b / samples_a if samples_a else None}
 
 
+def check_tables(tables: Sequence[str]) -> None:
+    """Refuse, with one line, a table the thesis does not have."""
+    unknown = [t for t in tables if t not in TABLES]
+    if unknown:
+        raise AcousticSlamError(f"--table {unknown[0]}: the thesis's tables are {', '.join(TABLES)}")
+
+
 def reproduce(tables: Sequence[str] = TABLES, progress: Callable[[int], None] | None = None) -> dict[str, list[dict[str, Any]]]:
     """The rows of every table asked for, keyed table_4_1 ... (reproduce.json's contents).
 
@@ -134,9 +141,7 @@ def reproduce(tables: Sequence[str] = TABLES, progress: Callable[[int], None] | 
     progress : callable, optional
         Called after every simulated measurement.
     """
-    unknown = [t for t in tables if t not in TABLES]
-    if unknown:
-        raise AcousticSlamError(f"--table {unknown[0]}: the thesis's tables are {', '.join(TABLES)}")
+    check_tables(tables)
     runs = Reproduction(progress)
     build: dict[str, Callable[[], list[dict[str, Any]]]] = {
         "4.1": lambda: runs.mapping_rows("4.1"), "4.2": lambda: runs.mapping_rows("4.2"),
@@ -163,9 +168,7 @@ def write_reproduction(out: Path, tables: Sequence[str] = TABLES,
     from evaluation.figures import plot_peak_fits
     from evaluation.thesis_tables import figure_4_16_fits
 
-    unknown = [t for t in tables if t not in TABLES]
-    if unknown:
-        raise AcousticSlamError(f"--table {unknown[0]}: the thesis's tables are {', '.join(TABLES)}")
+    check_tables(tables)  # before the output directory is touched
     with output_directory(out, "reproduce") as staging:
         rows = reproduce(tables, progress)
         try:
