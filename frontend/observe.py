@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
+from frontend.images import explained_as_image
 from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve
@@ -58,7 +59,8 @@ class WallObservation:
     first_order_confidence : float
         1.0 when nothing in this scan contradicts a clean first-order wall;
         `FrontendSettings.phantom_confidence` (0.05) when the wall lies behind another, nearer
-        wall of the same scan (a higher-order phantom); times `blended_confidence` (0.3) when
+        wall of the same scan, or when its image source is the loudspeaker mirrored in two or
+        three of the scan's nearer walls (a higher-order phantom); times `blended_confidence` (0.3) when
         a channel's echo was bent by an arrival the pulse fit could not separate.
     """
 
@@ -288,7 +290,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     normals, offsets = wall_bisector(virtual, array.source)
     jacobian = wall_point_jacobian(virtual, array.source)
     covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
-    confidence = _first_order_confidence(normals, offsets, settings)
+    confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings)
     # an echo bent by an unresolved neighbour in any channel gives a less certain wall
     bent = np.any([blended[ch][groups.peak_index[:, ch]] for ch in range(h.shape[0])], axis=0)
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
@@ -330,9 +332,31 @@ def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre:
     return np.linalg.norm(array.microphones[:, None, :] - images[None, :, :], axis=2) * samples_per_metre
 
 
-def _first_order_confidence(normals: NDArray[np.float64], offsets: NDArray[np.float64], settings: FrontendSettings) -> NDArray[np.float64]:
-    """`phantom_confidence` for a wall whose point lies behind a nearer observed wall, else 1."""
+#: The in-scan image test mirrors in at most this many of the scan's walls, nearest first.
+MAX_EXPLAINERS = 12
+
+
+def _first_order_confidence(
+    normals: NDArray[np.float64], offsets: NDArray[np.float64], virtual: NDArray[np.float64], source: NDArray[np.float64],
+    settings: FrontendSettings,
+) -> NDArray[np.float64]:
+    """`phantom_confidence` for a wall whose point lies behind a nearer observed wall, or
+    whose image source is the loudspeaker mirrored in two or three walls of the same scan
+    heard at shorter paths (a corner's or an edge's echo, whose bisector plane touches both
+    walls and so lies behind neither); else 1."""
     points = wall_points(normals, offsets)
     signed = points @ normals.T + offsets[None, :]  # [j, i]: wall j's point against plane i
-    behind = (signed < -settings.behind_tolerance_m) & (offsets[None, :] < offsets[:, None])
-    return np.where(np.any(behind, axis=1), settings.phantom_confidence, 1.0)
+    phantom = np.any((signed < -settings.behind_tolerance_m) & (offsets[None, :] < offsets[:, None]), axis=1)
+    if settings.image_tolerance_m is not None:
+        planes = np.column_stack([normals, offsets])
+        explainers: list[int] = []  # walls not explained so far, shortest path first
+        for g in np.argsort(np.linalg.norm(virtual - source[None, :], axis=1)):
+            if phantom[g]:
+                continue
+            if len(explainers) >= 2 and explained_as_image(
+                virtual[g], source, planes[explainers[:MAX_EXPLAINERS]], settings.image_tolerance_m, max_order=3
+            ):
+                phantom[g] = True
+            else:
+                explainers.append(int(g))
+    return np.where(phantom, settings.phantom_confidence, 1.0)

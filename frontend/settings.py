@@ -137,6 +137,10 @@ class FrontendSettings:
     behind_tolerance_m: float = setting(
         0.05, "a wall point this far (m) behind a nearer observed wall makes it a higher-order phantom", low=0.0
     )
+    image_tolerance_m: float | None = setting(
+        0.1, "an echo whose image source lies this near (m) the loudspeaker mirrored in two or three nearer walls "
+        "of the same scan is a higher-order phantom (default method); unset: not tested", above=0.0,
+    )
     grouping_chi2: float = setting(
         CHI2_GATE, "chi-square gate on the ranges of a group of peaks that one point source must explain", above=0.0
     )

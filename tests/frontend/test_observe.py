@@ -319,3 +319,28 @@ def test_the_local_floor_is_the_diffuse_tail_around_an_echo_and_nothing_in_a_spa
     assert floors[:2] == pytest.approx(1e-3, rel=0.3)  # the noise: the other echo does not count
     expected = np.hypot(1e-3, 0.03 * np.exp(-500 / 4000.0))
     assert floors[2:] == pytest.approx(expected, rel=0.3)
+
+
+def _usable_images(settings: FrontendSettings, cases: int = 8) -> tuple[int, int]:
+    """(usable observations whose image source is of second order, usable observations) over
+    random rooms and poses heard to image order 2 (reflection 0.9), no noise."""
+    rng = np.random.default_rng(11)
+    images, usable = 0, 0
+    for _ in range(cases):
+        room = ShoeboxRoom(rng.uniform(3.0, 9.0, 3), 0.9)
+        pose = Pose(*rng.uniform(0.8, room.dimensions - 0.8), rng.uniform(-np.pi, np.pi))
+        rirs, response = measured_rirs(room, pose)
+        second = images_in_robot_frame(response, pose)[response.images.orders == 2]
+        for observation in observe_walls(rirs, FS, settings=settings):
+            if observation.first_order_confidence >= 0.5:
+                usable += 1
+                images += np.min(np.linalg.norm(second - observation.virtual_source, axis=1)) < 0.01
+    return images, usable
+
+
+def test_echoes_off_two_walls_of_the_same_scan_are_not_taken_for_walls():
+    # a corner's echo: its bisector plane touches both walls, so it lies behind neither, but
+    # its image source is the loudspeaker mirrored in two walls heard before it
+    images, usable = _usable_images(FrontendSettings())
+    untested, _ = _usable_images(FrontendSettings(image_tolerance_m=None))
+    assert usable >= 30 and images <= 1 and untested >= 20
