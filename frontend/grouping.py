@@ -40,6 +40,9 @@ MERGED_AMPLITUDE_RATIO = 1.6
 MAX_MERGED = 3
 #: Timing spread (samples) given to a peak that holds two merged echoes.
 MERGED_SIGMA_SAMPLES = 0.3
+#: Timing spread (samples) given to a peak bent by an unresolved arrival (the arrival may lie
+#: a pulse's half-width away and pull it by up to a sample).
+BENT_SIGMA_SAMPLES = 1.0
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
 #: Noise widens that ratio by this many standard deviations of the log-amplitudes.
@@ -114,6 +117,8 @@ def group_consistent(
     samples_per_metre: float,
     chi2_gate: float = CHI2_GATE,
     amplitude_sigmas: Sequence[NDArray[np.float64]] | None = None,
+    bent: Sequence[NDArray[np.bool_]] | None = None,
+    weak: Sequence[NDArray[np.bool_]] | None = None,
 ) -> Groups:
     """Groups of one peak per channel that a single point source explains.
 
@@ -131,6 +136,12 @@ def group_consistent(
         fs / c.
     amplitude_sigmas : M arrays, optional
         Standard deviation of each peak's amplitude; noisy peaks may differ more in amplitude.
+    bent : M arrays of bool, optional
+        Peaks whose pulse fit an unresolved arrival bent: a group with one such peak is
+        located from its other three channels.
+    weak : M arrays of bool, optional
+        Peaks that stand out of their floor too little to count on their own: a group holds
+        at most one.
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
@@ -155,6 +166,8 @@ def group_consistent(
         relative = np.stack([amplitude_sigmas[ch][index[:, ch]] for ch in range(n_channels)], axis=1) / np.maximum(amps, 1e-300)
         allowed = allowed + AMPLITUDE_SIGMAS * np.hypot(relative[:, :, None], relative[:, None, :])
     consistent = np.all(np.abs(single[:, :, None] - single[:, None, :]) <= allowed, axis=(1, 2))
+    if weak is not None:  # one weak peak may join three that stand out on their own, no more
+        consistent &= np.sum([weak[ch][index[:, ch]] for ch in range(n_channels)], axis=0) <= 1
     # only combinations whose amplitudes agree are located
     index, times, echoes = index[consistent], times[consistent], echoes[consistent]
     merged = echoes > 1
@@ -165,37 +178,51 @@ def group_consistent(
     # one channel with the other three read as merged echoes fits the ranges about as well by
     # chance (one degree of freedom), and would take those peaks from the true group
     passed = passed[np.lexsort((located.chi2[passed], np.any(merged[passed], axis=1)))]
-    candidates = zip(passed.tolist(), index[passed].tolist(), echoes[passed].astype(int).tolist())
-    uses: list[dict[int, int]] = [{} for _ in range(n_channels)]  # peak -> groups holding it
-    uses_merged: list[dict[int, bool]] = [{} for _ in range(n_channels)]
-    chosen: list[int] = []
-    for c, peaks, echoes_in in candidates:
-        held = [uses[ch].get(peak, 0) for ch, peak in enumerate(peaks)]
-        # a peak serves one group, or as many as the merged echoes all its groups see in it
-        if any(h >= echoes_in[ch] for ch, h in enumerate(held)):
-            continue
-        if any(h >= 1 for h in held) and not all(uses_merged[ch].get(peak, False) for ch, peak in enumerate(peaks) if held[ch] >= 1):
-            continue
-        chosen.append(c)
-        for ch, peak in enumerate(peaks):
-            uses[ch][peak] = held[ch] + 1
-            uses_merged[ch][peak] = echoes_in[ch] > 1
-    order = np.array(chosen, dtype=np.int64)
+    order = _hand_out(passed, index, echoes.astype(np.int64), padded.shape[1])
     order = order[np.argsort(times[order].mean(axis=1))] if order.size else order
     result = Located(located.positions[order], located.covariances[order], located.chi2[order])
-    relocate = np.flatnonzero(np.sum(merged[order], axis=1) == 1)
+    chosen_bent = np.zeros_like(merged[order]) if bent is None else np.stack(
+        [bent[ch][index[order, ch]] for ch in range(n_channels)], axis=1)
+    relocate = np.flatnonzero(np.sum(merged[order] | chosen_bent, axis=1) == 1)
     if relocate.size:
-        # A merged peak times two echoes at once: exact only if they coincide. Where one
-        # channel holds such a peak it is given the spread of two unresolved pulses and the
-        # source found again from the other three. (Where several do, as for the floor and
+        # A merged peak times two echoes at once: exact only if they coincide; a bent one was
+        # pulled by an arrival its fit did not resolve. Where one channel holds such a peak it
+        # is given the spread of two unresolved pulses (of a sample, bent) and the source found
+        # again from the other three. (Where several hold merged peaks, as for the floor and
         # ceiling seen from half height, the echoes coincide by symmetry and are kept.)
         g = order[relocate]
         widened = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
+        widened = np.where(chosen_bent[relocate], np.maximum(widened, BENT_SIGMA_SAMPLES), widened)
         again = locate(times[g] / samples_per_metre, microphones, widened / samples_per_metre)
         result.positions[relocate] = again.positions
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2
     return Groups(delays_samples=times[order], peak_index=index[order], located=result)
+
+
+@njit(cache=True)
+def _hand_out(candidates, index, echoes, n_peaks):
+    """The candidates (rows of `index`, in the order tried) that get their peaks: a peak serves
+    one group, or as many as the merged echoes all its groups see in it."""
+    n_channels = index.shape[1]
+    uses = np.zeros((n_channels, n_peaks), dtype=np.int64)  # groups holding each peak
+    uses_merged = np.zeros((n_channels, n_peaks), dtype=np.bool_)
+    chosen = np.empty(candidates.size, dtype=np.int64)
+    n_chosen = 0
+    for c in candidates:
+        free = True
+        for ch in range(n_channels):
+            held = uses[ch, index[c, ch]]
+            if held >= echoes[c, ch] or (held >= 1 and not uses_merged[ch, index[c, ch]]):
+                free = False
+        if not free:
+            continue
+        chosen[n_chosen] = c
+        n_chosen += 1
+        for ch in range(n_channels):
+            uses[ch, index[c, ch]] += 1
+            uses_merged[ch, index[c, ch]] = echoes[c, ch] > 1
+    return chosen[:n_chosen]
 
 
 @njit(cache=True)

@@ -256,7 +256,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # the pulse model's own error, as the direct sound shows it, floors every peak's timing
     timing_floor = max(settings.timing_floor_samples, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
-    delays, amplitudes, sigmas, noises, blended = [], [], [], [], []
+    delays, amplitudes, sigmas, noises, blended, weak = [], [], [], [], [], []
     expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre) + latency
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
@@ -271,8 +271,11 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         diffuse = local > DIFFUSE_FACTOR * peaks.noise_sigma
         floor = np.where(diffuse, local, peaks.noise_sigma)
         # there an echo must stand out of the floor around it as it must out of the noise
-        # elsewhere: peaks of the tail itself pass a threshold set by the noise at the end
-        kept = ~diffuse | (np.abs(peaks.amplitudes) > settings.detection_sigmas * local)
+        # elsewhere (peaks of the tail itself pass a threshold set by the noise at the end),
+        # or, in one channel of a group, by `weak_sigmas`
+        standing = np.abs(peaks.amplitudes) / np.maximum(local, 1e-300)
+        kept = ~diffuse | (standing > settings.weak_sigmas)
+        weak.append((diffuse & (standing <= settings.detection_sigmas))[kept])
         floor, residuals, amplitude = floor[kept], peaks.fit_residuals[kept], peaks.amplitudes[kept]
         noise = np.maximum(floor, np.sqrt(residuals / 3.0))
         spread = noise / np.maximum(np.abs(amplitude), 1e-300) / np.sqrt(information)
@@ -282,7 +285,8 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         noises.append(noise)
         blended.append(residuals > np.maximum(settings.misfit_sigmas**2 * floor**2, (misfit * amplitude) ** 2))
     groups = group_consistent(
-        delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises
+        delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises,
+        bent=blended, weak=weak,
     )
     if len(groups) == 0:
         return []
@@ -291,8 +295,11 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     jacobian = wall_point_jacobian(virtual, array.source)
     covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
     confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings)
-    # an echo bent by an unresolved neighbour in any channel gives a less certain wall
-    bent = np.any([blended[ch][groups.peak_index[:, ch]] for ch in range(h.shape[0])], axis=0)
+    # an echo bent by an unresolved neighbour gives a less certain wall, unless one channel
+    # alone was bent and the other three, which the grouping then located it from, fix the
+    # wall's direction to within `bent_angle_sigma_deg`
+    bent_channels = np.sum([blended[ch][groups.peak_index[:, ch]] for ch in range(h.shape[0])], axis=0)
+    bent = (bent_channels >= 2) | ((bent_channels == 1) & (angle_sigmas_deg(normals, offsets, covariances) > settings.bent_angle_sigma_deg))
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
     order = np.argsort(offsets)
     return [
@@ -321,6 +328,14 @@ def local_floor(rir: NDArray[np.float64], delays: NDArray[np.float64]) -> NDArra
     return 1.4826 * np.median(np.abs(rir[samples]), axis=1) if index.size else np.zeros(0)
 
 
+def angle_sigmas_deg(normals: NDArray[np.float64], offsets: NDArray[np.float64], covariances: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Standard deviation (degrees) of each wall's direction: the spread of its wall point
+    -d n across the normal, over the distance d."""
+    across = np.eye(3)[None, :, :] - normals[:, :, None] * normals[:, None, :]
+    lateral = np.einsum("gij,gjk,gki->g", across, covariances, across)
+    return np.degrees(np.sqrt(np.maximum(lateral, 0.0)) / np.maximum(offsets, 1e-9))
+
+
 def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre: float) -> NDArray[np.float64]:
     """Arrival (samples) at every microphone of the first-order echo of each plane, (M, K)."""
     p = np.atleast_2d(np.asarray(planes, dtype=np.float64)).reshape(-1, 4)
@@ -334,6 +349,9 @@ def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre:
 
 #: The in-scan image test mirrors in at most this many of the scan's walls, nearest first.
 MAX_EXPLAINERS = 12
+#: Its tolerance grows with the echo's path by this much per metre: the mirrors' angle
+#: errors (a few tenths of a degree through a band-limited chain) move an image so.
+IMAGE_TOLERANCE_PER_PATH = 0.02
 
 
 def _first_order_confidence(
@@ -350,11 +368,14 @@ def _first_order_confidence(
     if settings.image_tolerance_m is not None:
         planes = np.column_stack([normals, offsets])
         explainers: list[int] = []  # walls not explained so far, shortest path first
-        for g in np.argsort(np.linalg.norm(virtual - source[None, :], axis=1)):
+        path = np.linalg.norm(virtual - source[None, :], axis=1)
+        # the walls' own angle errors move a mirrored image in proportion to its path
+        tolerance = np.maximum(settings.image_tolerance_m, IMAGE_TOLERANCE_PER_PATH * path)
+        for g in np.argsort(path):
             if phantom[g]:
                 continue
             if len(explainers) >= 2 and explained_as_image(
-                virtual[g], source, planes[explainers[:MAX_EXPLAINERS]], settings.image_tolerance_m, max_order=3
+                virtual[g], source, planes[explainers[:MAX_EXPLAINERS]], tolerance[g], max_order=3
             ):
                 phantom[g] = True
             else:

@@ -162,14 +162,20 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
     g, slope, support = np.empty((m, size)), np.empty((m, size)), np.empty((m, size))
     jacobian, residual = np.empty((2 * m, size)), np.empty(size)
     normal, step = np.empty((2 * m, 2 * m)), np.empty(2 * m)
+    low, high = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
     for iteration in range(CLUSTER_ITERATIONS + 1):
         if not pinned:
             for i in range(m):
                 centres[i] = np.rint(t[i])
         _cluster_pulses(first, size, t, centres, bandwidth, g, slope, support)
+        # each pulse lives on its support alone: sums run over supports and their overlaps
+        for i in range(m):
+            low[i] = max(int(centres[i]) - HALF_WIDTH - first, 0)
+            high[i] = min(int(centres[i]) + HALF_WIDTH - first, size - 1) + 1
         for j in range(size):
             residual[j] = rir[first + j]
-            for i in range(m):
+        for i in range(m):
+            for j in range(low[i], high[i]):
                 residual[j] -= a[i] * g[i, j]
         if iteration == CLUSTER_ITERATIONS:
             break
@@ -177,12 +183,14 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
             for j in range(size):
                 jacobian[i, j], jacobian[m + i, j] = g[i, j], -a[i] * slope[i, j]
         for r in range(2 * m):
+            i = r % m
             step[r] = 0.0
-            for j in range(size):
+            for j in range(low[i], high[i]):
                 step[r] += jacobian[r, j] * residual[j]
             for q in range(2 * m):
+                k = q % m
                 total = 0.0
-                for j in range(size):
+                for j in range(max(low[i], low[k]), min(high[i], high[k])):
                     total += jacobian[r, j] * jacobian[q, j]
                 normal[r, q] = total
             normal[r, r] = normal[r, r] * (1.0 + 1e-6) + 1e-300

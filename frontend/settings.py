@@ -118,6 +118,11 @@ class FrontendSettings:
         "(default method; 0: none assumed)", low=0.0,
     )
     detection_sigmas: float = setting(NOISE_SIGMAS, "a peak is an echo above this many noise standard deviations", above=0.0)
+    weak_sigmas: float = setting(
+        NOISE_SIGMAS, "where the room's diffuse tail is the floor, an echo in one channel of a group may stand out "
+        "of it by this many of its standard deviations, the other three by detection_sigmas (4.5 hears 6 % more "
+        "walls through a band-limited chain, and 0.1 more false ones a pose)", above=0.0,
+    )
     expected_sigmas: float = setting(
         EXPECTED_SIGMAS, "the lower threshold (noise standard deviations) near an echo the map predicts", above=0.0
     )
@@ -131,6 +136,10 @@ class FrontendSettings:
         0.3, "first-order confidence of a wall whose echo was bent by an unresolved arrival (times the other factors)",
         low=0.0, high=1.0,
     )
+    bent_angle_sigma_deg: float = setting(
+        1.0, "a wall whose echo was bent in one channel only keeps its confidence where the other three channels "
+        "fix its direction within this standard deviation (degrees)", low=0.0,
+    )
     phantom_confidence: float = setting(
         0.05, "first-order confidence of a wall that lies behind a nearer wall of the same scan", low=0.0, high=1.0
     )
@@ -138,8 +147,9 @@ class FrontendSettings:
         0.05, "a wall point this far (m) behind a nearer observed wall makes it a higher-order phantom", low=0.0
     )
     image_tolerance_m: float | None = setting(
-        0.1, "an echo whose image source lies this near (m) the loudspeaker mirrored in two or three nearer walls "
-        "of the same scan is a higher-order phantom (default method); unset: not tested", above=0.0,
+        0.1, "an echo whose image source lies this near (m; 2 % of its path where more) the loudspeaker mirrored "
+        "in two or three nearer walls of the same scan is a higher-order phantom (default method); unset: not tested",
+        above=0.0,
     )
     grouping_chi2: float = setting(
         CHI2_GATE, "chi-square gate on the ranges of a group of peaks that one point source must explain", above=0.0

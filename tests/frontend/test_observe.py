@@ -73,7 +73,6 @@ MISSED = "a wall missed: another arrival {} samples away in {}"
 KNOWN_FAILURES = {
     1231359922: BLENDED.format(0.074),
     3550526692: BLENDED.format(0.055),
-    1909437064: BLENDED.format(0.077),
     1005295502: BLENDED.format(0.089),
     2624405252: MISSED.format(2.14, "three channels") + "; another echo blended, 0.22 deg off",
     1247011455: MISSED.format(2.05, "one channel"),
@@ -91,10 +90,12 @@ def test_known_failures_still_fail(seed):
     assert_first_order_walls_observed_exactly(seed)
 
 
-@pytest.mark.parametrize("seed", [751102762, 3754097134])
+@pytest.mark.parametrize("seed", [751102762, 3754097134, 1909437064])
 def test_former_failures_pass(seed):
     """A joint fit of two pulses 2 samples apart that ends with one of them negative: the
-    negative one is dropped and the fit redone, which finds both (these seeds failed so)."""
+    negative one is dropped and the fit redone, which finds both (the first two seeds failed
+    so); an echo blended in one channel, now located from the other three (the third, 0.077
+    deg off before)."""
     assert_first_order_walls_observed_exactly(seed)
 
 
@@ -344,3 +345,42 @@ def test_echoes_off_two_walls_of_the_same_scan_are_not_taken_for_walls():
     images, usable = _usable_images(FrontendSettings())
     untested, _ = _usable_images(FrontendSettings(image_tolerance_m=None))
     assert usable >= 30 and images <= 1 and untested >= 20
+
+
+def test_a_walls_angle_sigma_is_its_points_spread_across_the_normal_over_the_distance():
+    from frontend.observe import angle_sigmas_deg
+
+    normal = np.array([[0.6, 0.0, 0.8]])
+    isotropic = np.eye(3)[None] * 1e-6  # 1 mm either way
+    along = 4e-6 * normal[:, :, None] * normal[:, None, :]  # 2 mm along the normal only
+    assert angle_sigmas_deg(normal, np.array([2.0]), isotropic)[0] == pytest.approx(np.degrees(np.sqrt(2e-6) / 2.0))
+    assert angle_sigmas_deg(normal, np.array([2.0]), along)[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def _one_echo(source: np.ndarray, error_samples: np.ndarray | None = None):
+    """One echo's arrival at every microphone from a point source (robot frame), one peak a
+    channel, with timing errors (samples) if given."""
+    delays = np.linalg.norm(DEFAULT_ARRAY.microphones - source, axis=1) * FS / C
+    delays = delays + (0.0 if error_samples is None else error_samples)
+    amplitude = 1.0 / delays
+    return [np.array([d]) for d in delays], [np.array([a]) for a in amplitude], [np.array([0.02])] * 4
+
+
+def test_a_group_holds_at_most_one_weak_peak():
+    delays, amplitudes, sigmas = _one_echo(np.array([2.0, 1.0, -0.5]))
+    group = lambda weak: group_consistent(delays, amplitudes, sigmas, DEFAULT_ARRAY.microphones, FS / C,  # noqa: E731
+                                          weak=[np.array([w]) for w in weak])
+    assert len(group([True, False, False, False])) == 1
+    assert len(group([True, False, True, False])) == 0
+
+
+def test_a_group_with_one_bent_peak_is_located_from_the_other_three():
+    # one channel pulled 0.6 samples by an arrival its fit did not resolve (sigma 0.3 said)
+    source = np.array([2.0, 1.0, -0.5])
+    delays, amplitudes, sigmas = _one_echo(source, np.array([0.0, 0.0, 0.6, 0.0]))
+    sigmas[2] = np.array([0.3])
+    located = lambda bent: group_consistent(delays, amplitudes, sigmas, DEFAULT_ARRAY.microphones, FS / C,  # noqa: E731
+                                            bent=[np.array([b]) for b in bent]).located
+    unaware, aware = located([False] * 4), located([False, False, True, False])
+    assert np.linalg.norm(aware.positions[0] - source) < 0.2 * np.linalg.norm(unaware.positions[0] - source)
+    assert np.trace(aware.covariances[0]) > np.trace(unaware.covariances[0])
