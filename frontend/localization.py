@@ -77,7 +77,7 @@ def locate(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike
     # Linear start: |v - m_i|^2 - |v - m_0|^2 = r_i^2 - r_0^2 is linear in v.
     design = 2.0 * (mics[1:] - mics[0])  # (M-1, 3)
     rhs = (np.sum(mics[1:] ** 2, axis=1) - np.sum(mics[0] ** 2))[None, :] - (r[:, 1:] ** 2 - r[:, :1] ** 2)
-    position = np.linalg.lstsq(design, rhs.T, rcond=None)[0].T  # (G, 3)
+    position = rhs @ np.linalg.pinv(design).T  # (G, 3): the least-squares solution of every group at once
     position, covariances, chi2 = _gauss_newton(np.ascontiguousarray(position), mics, r, np.ascontiguousarray(weights))
     return Located(positions=position, covariances=covariances, chi2=chi2)
 
