@@ -45,6 +45,10 @@ RESIDUAL_ROUNDS = 2
 #: A fit leaving more residual energy than HIDDEN_SIGMAS^2 noise variances and
 #: (HIDDEN_FRACTION x amplitude)^2 may hide an arrival beside it.
 HIDDEN_SIGMAS = 4.0
+#: A pulse with sidelobes (a band-limited chain's) is fitted again this many times with its
+#: neighbours' sidelobes, to SIDELOBE_REACH samples, taken out.
+SIDELOBE_ROUNDS = 1
+SIDELOBE_REACH = 16
 HIDDEN_FRACTION = 1e-4
 
 
@@ -289,26 +293,44 @@ def find_peaks_per_channel(
     initial = np.concatenate([offset + _three_point_delays(r, i) for offset, r, i in zip(offsets, h, indices)])
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
     tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
+    signal = flat  # the response the fits see: less every pulse's sidelobes where it has them
+    ringing = sidelobes >= NO_SIDELOBES
+    for _ in range(SIDELOBE_ROUNDS if ringing else 0):
+        # a band-limited pulse rings past the model's support onto its neighbours': each
+        # pulse is fitted again with every fitted pulse's sidelobes taken out
+        signal = flat - _sidelobes(tau, amplitude, bandwidth, offsets, width)
+        tau, amplitude, cost = fit_pulses(signal, tau, bandwidth)
     noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
-    if sidelobes < NO_SIDELOBES:
-        for _ in range(RESIDUAL_ROUNDS):
-            # only where a fit shows more residual than the noise leaves can an arrival hide
-            bent = cost > np.maximum(HIDDEN_SIGMAS**2 * noise_of**2, (HIDDEN_FRACTION * amplitude) ** 2)
-            if not np.any(bent):
-                break
-            hidden = _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
-            near = np.abs(hidden[:, None] - tau[bent][None, :]).min(axis=1, initial=np.inf) <= 2 * HALF_WIDTH + 1
-            hidden = hidden[near]
-            if hidden.size == 0:
-                break
-            tau, amplitude, cost = refit_with(flat, tau, amplitude, cost, hidden, bandwidth)
-            tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
-            noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
+    # (where pulses ring, the residual of a truncated model shows arrivals that are not there)
+    for _ in range(0 if ringing else RESIDUAL_ROUNDS):
+        # only where a fit shows more residual than the noise leaves can an arrival hide
+        bent = cost > np.maximum(HIDDEN_SIGMAS**2 * noise_of**2, (HIDDEN_FRACTION * amplitude) ** 2)
+        if not np.any(bent):
+            break
+        hidden = _hidden_arrivals(signal, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
+        near = np.abs(hidden[:, None] - tau[bent][None, :]).min(axis=1, initial=np.inf) <= 2 * HALF_WIDTH + 1
+        hidden = hidden[near]
+        if hidden.size == 0:
+            break
+        tau, amplitude, cost = refit_with(signal, tau, amplitude, cost, hidden, bandwidth)
+        tau, amplitude, cost = _without_weak(signal, tau, amplitude, cost, lowest, offsets, bandwidth)
+        noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     row_of = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     return [
         Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])
         for r in range(n_rows)
     ]
+
+
+def _sidelobes(tau, amplitude, bandwidth, offsets, width):
+    """Every pulse's sinc beyond its model support (HALF_WIDTH < |k - round(tau)| <=
+    SIDELOBE_REACH), within its own row, summed into one flat array."""
+    taps = np.concatenate([np.arange(-SIDELOBE_REACH, -HALF_WIDTH), np.arange(HALF_WIDTH + 1, SIDELOBE_REACH + 1)])
+    row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
+    index = np.rint(tau).astype(np.int64)[:, None] + taps[None, :]
+    values = amplitude[:, None] * np.sinc(bandwidth * (index - tau[:, None]))
+    inside = (index >= offsets[row][:, None]) & (index < offsets[row][:, None] + width)
+    return np.bincount(index[inside], weights=values[inside], minlength=offsets.size * width)
 
 
 def _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth):
