@@ -23,7 +23,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
-from frontend.pulse import HALF_WIDTH, sinc_at, estimate_bandwidth, fit_pulses, refit_with, refit_without
+from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_at
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
 #: the chance that one of 30 000 noise samples passes 6 sigma is about 3e-5.
@@ -294,15 +294,14 @@ def find_peaks_per_channel(
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
     tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
     signal = flat  # the response the fits see: less every pulse's sidelobes where it has them
-    ringing = sidelobes >= NO_SIDELOBES
-    for _ in range(SIDELOBE_ROUNDS if ringing else 0):
+    for _ in range(SIDELOBE_ROUNDS if rings(h, strongest, bandwidth) else 0):
         # a band-limited pulse rings past the model's support onto its neighbours': each
         # pulse is fitted again with every fitted pulse's sidelobes taken out
         signal = flat - _sidelobes(tau, amplitude, bandwidth, offsets, width)
         tau, amplitude, cost = fit_pulses(signal, tau, bandwidth)
     noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     # (where pulses ring, the residual of a truncated model shows arrivals that are not there)
-    for _ in range(0 if ringing else RESIDUAL_ROUNDS):
+    for _ in range(RESIDUAL_ROUNDS if sidelobes < NO_SIDELOBES else 0):
         # only where a fit shows more residual than the noise leaves can an arrival hide
         bent = cost > np.maximum(HIDDEN_SIGMAS**2 * noise_of**2, (HIDDEN_FRACTION * amplitude) ** 2)
         if not np.any(bent):
@@ -320,6 +319,22 @@ def find_peaks_per_channel(
         Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])
         for r in range(n_rows)
     ]
+
+
+def rings(rirs: NDArray[np.float64], peaks: NDArray[np.int64], bandwidth: float) -> bool:
+    """Whether the pulse rings past the model's support, judged on each row's isolated peak
+    at `peaks` (the direct sound): whether the samples HALF_WIDTH + 1 to SIDELOBE_SAMPLES either
+    side of it are nearer the sinc's sidelobes than zero (Peterson's truncated pulse). Noise
+    weighs the same on both sides of that comparison, so a noisy response does not ring."""
+    width = rirs.shape[1]
+    if np.any(peaks < SIDELOBE_SAMPLES) or np.any(peaks >= width - SIDELOBE_SAMPLES):
+        return False
+    offsets = np.arange(len(rirs)) * width
+    tau, amplitude, _ = fit_isolated(rirs.reshape(-1), (offsets + peaks).astype(np.float64), bandwidth)
+    taps = np.concatenate([np.arange(-SIDELOBE_SAMPLES, -HALF_WIDTH), np.arange(HALF_WIDTH + 1, SIDELOBE_SAMPLES + 1)])
+    samples = rirs[np.arange(len(rirs))[:, None], peaks[:, None] + taps[None, :]]
+    ringing = amplitude[:, None] * np.sinc(bandwidth * (peaks[:, None] + taps[None, :] - (tau - offsets)[:, None]))
+    return bool(np.sum((samples - ringing) ** 2) < np.sum(samples**2))
 
 
 def _sidelobes(tau, amplitude, bandwidth, offsets, width):

@@ -130,3 +130,20 @@ def test_a_band_limited_pulse_is_timed_with_its_neighbours_sidelobes_taken_out(m
     cleaned = timing_error()
     monkeypatch.setattr(peaks_module, "SIDELOBE_ROUNDS", 0)
     assert cleaned < 0.01 and timing_error() > 0.05
+
+
+def test_a_pulse_rings_where_its_sidelobes_are_the_sincs_and_not_where_noise_alone_lifts_them():
+    # Peterson's pulse (truncated at 2 samples) at 20 dB rings no more than noiselessly; a
+    # band-limited chain's full sinc does, as measured on the direct sound of four channels
+    from frontend.peaks import rings
+
+    rng = np.random.default_rng(4)
+    delays = np.array([[40.3], [41.7], [39.2], [40.9]])
+    k = np.arange(200, dtype=np.float64)
+    peterson = render_rirs(delays, np.ones((4, 1)), 200, Pulse.PETERSON)
+    sinc = np.stack([np.sinc(0.5 * (k - d[0])) for d in delays])
+    strongest = lambda h: np.argmax(h, axis=1)  # noqa: E731
+    for noise in (0.0, 0.05):
+        noisy = lambda h: h + noise * rng.standard_normal(h.shape)  # noqa: E731
+        assert not rings(noisy(peterson), strongest(peterson), PETERSON_BANDWIDTH)
+        assert rings(noisy(sinc), strongest(sinc), 0.5)
