@@ -37,10 +37,16 @@ def main() -> None:
         tables = write_reproduction(Path(scratch) / "reproduce")
         shutil.copyfile(Path(scratch) / "reproduce" / "figure_4_16.png", RESULTS / "figure_4_16.png")
         settings = Settings(Scenario(odometry_noise=(0.02, 2.0), snr_db=20.0, seed=1))
-        explore(settings, Path(scratch) / "explore")
-        shutil.copyfile(Path(scratch) / "explore" / "map.png", RESULTS / "map.png")
-        explore(Settings(L_ROOM), Path(scratch) / "l_room")
-        shutil.copyfile(Path(scratch) / "l_room" / "map.png", RESULTS / "l_room.png")
+        for name, run, figure in (("the thesis room", settings, "map.png"), ("the L-shaped room", Settings(L_ROOM), "l_room.png")):
+            report = explore(run, Path(scratch) / figure).report()
+            shutil.copyfile(Path(scratch) / figure / "map.png", RESULTS / figure)
+            graph, planner = report["backends"]["factor_graph"], report["planner"]
+            print(f"{name}: factor graph map RMS {graph['map_rms_m']:.4f} m, ATE {graph['ate_rmse_m']:.4f} m, planes "
+                  f"found {graph['walls_found']}, false {graph['false_walls']}; collisions {planner['collisions']}, "
+                  f"clearance {planner['min_clearance_m']:.2f} m, coverage {planner['perimeter_coverage']:.2f}")
+            for wall in graph["walls"]:
+                if wall["true_index"] is None:
+                    print(f"  false plane: normal {[round(v, 3) for v in wall['normal']]}, offset {wall['offset_m']:.3f} m")
     replace_between(ROOT / "README.md", BEGIN, END, format_tables(tables, markdown=True))
     print(f"rewrote README.md between the markers, and {RESULTS}/figure_4_16.png, map.png, l_room.png")
 
