@@ -18,8 +18,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
-from frontend.images import explained_as_image
 from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
+from frontend.images import explained_as_image
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve
 from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
@@ -60,8 +60,9 @@ class WallObservation:
         1.0 when nothing in this scan contradicts a clean first-order wall;
         `FrontendSettings.phantom_confidence` (0.05) when the wall lies behind another, nearer
         wall of the same scan, or when its image source is the loudspeaker mirrored in two or
-        three of the scan's nearer walls (a higher-order phantom); times `blended_confidence` (0.3) when
-        a channel's echo was bent by an arrival the pulse fit could not separate.
+        three of the scan's nearer walls (a higher-order phantom); times `blended_confidence`
+        (0.3) when the echo was bent by an arrival the pulse fit could not separate (in two
+        channels, or in one where the other three fix the wall poorly).
     """
 
     normal: NDArray[np.float64]
@@ -299,7 +300,8 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # alone was bent and the other three, which the grouping then located it from, fix the
     # wall's direction to within `bent_angle_sigma_deg`
     bent_channels = np.sum([blended[ch][groups.peak_index[:, ch]] for ch in range(h.shape[0])], axis=0)
-    bent = (bent_channels >= 2) | ((bent_channels == 1) & (angle_sigmas_deg(normals, offsets, covariances) > settings.bent_angle_sigma_deg))
+    poorly_fixed = angle_sigmas_deg(normals, offsets, covariances) > settings.bent_angle_sigma_deg
+    bent = (bent_channels >= 2) | ((bent_channels == 1) & poorly_fixed)
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
     order = np.argsort(offsets)
     return [

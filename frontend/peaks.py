@@ -45,11 +45,11 @@ RESIDUAL_ROUNDS = 2
 #: A fit leaving more residual energy than HIDDEN_SIGMAS^2 noise variances and
 #: (HIDDEN_FRACTION x amplitude)^2 may hide an arrival beside it.
 HIDDEN_SIGMAS = 4.0
-#: A pulse with sidelobes (a band-limited chain's) is fitted again this many times with its
+HIDDEN_FRACTION = 1e-4
+#: A pulse that rings (a band-limited chain's sinc) is fitted again this many times with its
 #: neighbours' sidelobes, to SIDELOBE_REACH samples, taken out.
 SIDELOBE_ROUNDS = 1
 SIDELOBE_REACH = 16
-HIDDEN_FRACTION = 1e-4
 
 
 class PeakMethod(enum.Enum):
@@ -300,7 +300,8 @@ def find_peaks_per_channel(
         signal = flat - _sidelobes(tau, amplitude, bandwidth, offsets, width)
         tau, amplitude, cost = fit_pulses(signal, tau, bandwidth)
     noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
-    # (where pulses ring, the residual of a truncated model shows arrivals that are not there)
+    # (where the direct sound shows sidelobes, of a ringing pulse or of noise, the residual of
+    # the truncated model shows arrivals that are not there)
     for _ in range(RESIDUAL_ROUNDS if sidelobes < NO_SIDELOBES else 0):
         # only where a fit shows more residual than the noise leaves can an arrival hide
         bent = cost > np.maximum(HIDDEN_SIGMAS**2 * noise_of**2, (HIDDEN_FRACTION * amplitude) ** 2)
