@@ -77,10 +77,15 @@ def plane_axes(normal: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArra
 
 def heard_off(points: NDArray[np.float64], planes: NDArray[np.float64]) -> NDArray[np.int64]:
     """For each map point (P, 3), the plane (W, 4) it was heard off: its nearest, if within
-    NEAR_M, else -1."""
+    NEAR_M, else -1; a floor's or ceiling's first. (Where the robot stood in the plane of a
+    wall, beyond the wall's end, its floor and ceiling points lie in that plane too; a wall's
+    own points are at the robot's height, far from both.)"""
     owner = np.full(points.shape[0], -1, dtype=np.int64)
     if planes.size and points.size:
         distances = np.abs(points @ planes[:, :3].T + planes[:, 3])  # (P, W)
+        horizontal = np.abs(planes[:, 2]) > 0.7
+        on_horizontal = np.any((distances <= NEAR_M) & horizontal[None, :], axis=1)
+        distances = np.where(on_horizontal[:, None] & ~horizontal[None, :], np.inf, distances)
         nearest = np.argmin(distances, axis=1)
         owner = np.where(distances[np.arange(points.shape[0]), nearest] <= NEAR_M, nearest, -1)
     return owner

@@ -50,6 +50,10 @@ HIDDEN_FRACTION = 1e-4
 #: neighbours' sidelobes, to SIDELOBE_REACH samples, taken out.
 SIDELOBE_ROUNDS = 1
 SIDELOBE_REACH = 16
+#: Only the sidelobes of pulses above this many noise sigmas are taken out: a sinc's sidelobes
+#: (at most a fifth of the pulse for B = 0.5) then stand four sigmas out of the noise. Taking
+#: out the weaker pulses' too doubled the factor graph's wall error at 10 dB.
+SIDELOBE_SIGMAS = 20.0
 
 
 class PeakMethod(enum.Enum):
@@ -296,8 +300,10 @@ def find_peaks_per_channel(
     signal = flat  # the response the fits see: less every pulse's sidelobes where it has them
     for _ in range(SIDELOBE_ROUNDS if rings(h, strongest, bandwidth) else 0):
         # a band-limited pulse rings past the model's support onto its neighbours': each
-        # pulse is fitted again with every fitted pulse's sidelobes taken out
-        signal = flat - _sidelobes(tau, amplitude, bandwidth, offsets, width)
+        # pulse is fitted again with the strong pulses' sidelobes taken out
+        noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
+        strong = amplitude > SIDELOBE_SIGMAS * noise_of
+        signal = flat - _sidelobes(tau[strong], amplitude[strong], bandwidth, offsets, width)
         tau, amplitude, cost = fit_pulses(signal, tau, bandwidth)
     noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     # (where the direct sound shows sidelobes, of a ringing pulse or of noise, the residual of

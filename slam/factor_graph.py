@@ -102,6 +102,10 @@ class FactorGraphBackend:
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(settings.huber_k)  # one loss, shared by the factors
         parameters = gtsam.ISAM2Params()
         parameters.setRelinearizeThreshold(settings.relinearize_threshold)
+        # QR, not Cholesky: the normal equations of plane factors are badly conditioned (GTSAM
+        # #561, #680), and Cholesky found them indeterminate in a 0 dB run with 5 % odometry
+        # (the accuracy table's cell); QR solved it at the same cost per step.
+        parameters.setFactorization("QR")
         # Every pose sees the same few planes, so plain iSAM2's cost per step grows with the run.
         # The fixed-lag smoother marginalises poses older than the lag and keeps the planes.
         self._solver: IncrementalSolver = (

@@ -207,3 +207,13 @@ def test_a_sweep_hears_walls_through_a_distorting_loudspeaker_where_the_mls_hear
     mls = json.loads((tmp_path / "mls" / "report.json").read_text())["backends"]["factor_graph"]
     assert sweep["walls_found"] >= 3 and sweep["false_walls"] == 0 and sweep["wall_offset_rmse_m"] < 0.01
     assert mls["walls_found"] == 0
+
+
+def test_a_floor_point_in_the_plane_of_a_wall_is_the_floors():
+    # the robot crossed the line of the wall y = 4 beyond its end (an L-shaped room's
+    # opening): its floor and ceiling points lie in that wall's plane, and are not the wall's
+    from evaluation.map_export import heard_off
+
+    planes = np.array([[0.0, -1.0, 0.0, 4.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, -1.0, 3.0]])
+    points = np.array([[2.3, 4.0, 0.002], [2.3, 4.0, 3.0], [6.0, 4.0, 1.2], [6.0, 2.0, 1.2]])
+    assert heard_off(points, planes).tolist() == [1, 2, 0, -1]
