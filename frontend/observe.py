@@ -262,6 +262,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
+        sidelobe_refit=settings.sidelobe_refit,
     )):
         assert peaks.fit_residuals is not None  # the pulse fit always leaves its residuals
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an

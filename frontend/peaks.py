@@ -254,6 +254,7 @@ def find_peaks_per_channel(
     expected: NDArray[np.float64] | None = None,
     detection_sigmas: float = NOISE_SIGMAS,
     expected_sigmas: float = EXPECTED_SIGMAS,
+    sidelobe_refit: bool = True,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
 
@@ -262,7 +263,9 @@ def find_peaks_per_channel(
     times (samples) where echoes are predicted: within EXPECTED_WINDOW samples of them the
     threshold is lowered to `expected_sigmas` noise sigmas (a false alarm in so few samples is
     rare, and one that is not matched in all four channels forms no group). Elsewhere it is
-    `detection_sigmas` noise sigmas, unless `threshold` is given.
+    `detection_sigmas` noise sigmas, unless `threshold` is given. With `sidelobe_refit`, where
+    the pulse rings (see `rings`) each is fitted again with its strong neighbours' sidelobes
+    taken out.
     """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):
@@ -298,7 +301,7 @@ def find_peaks_per_channel(
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
     tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
     signal = flat  # the response the fits see: less every pulse's sidelobes where it has them
-    for _ in range(SIDELOBE_ROUNDS if rings(h, strongest, bandwidth) else 0):
+    for _ in range(SIDELOBE_ROUNDS if sidelobe_refit and rings(h, strongest, bandwidth) else 0):
         # a band-limited pulse rings past the model's support onto its neighbours': each
         # pulse is fitted again with the strong pulses' sidelobes taken out
         noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]

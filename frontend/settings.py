@@ -129,6 +129,11 @@ class FrontendSettings:
     timing_floor_samples: float = setting(
         0.005, "least model error on every echo's timing (samples), added to the noise-limited spread", low=0.0
     )
+    sidelobe_refit: bool = setting(
+        True, "where the pulse rings (a band-limited chain's sinc), time each echo again with its strong neighbours' "
+        "sidelobes taken out: single looks at 30 dB 3 times more exact, but the factor graph's walls at 20 dB "
+        "twice as far out (0.45 against 0.22 mm in the README's hybrid room)",
+    )
     misfit_sigmas: float = setting(
         6.0, "a pulse fit leaving more residual than this many noise sigmas was bent by an unresolved arrival", above=0.0
     )

@@ -113,23 +113,21 @@ def test_bad_rirs_are_refused():
         find_peaks(np.zeros((2, 10)))
 
 
-def test_a_band_limited_pulse_is_timed_with_its_neighbours_sidelobes_taken_out(monkeypatch):
+def test_a_band_limited_pulse_is_timed_with_its_neighbours_sidelobes_taken_out():
     # two full sinc pulses (a band-limited chain's, B = 0.5: sidelobes of 21 % at 3 samples,
     # 13 % at 5) 5.3 samples apart, no noise: each rings onto the other's support
-    import frontend.peaks as peaks_module
+    from frontend.peaks import find_peaks_per_channel
 
     k = np.arange(400, dtype=np.float64)
     arrivals, amplitudes = np.array([200.3, 205.6]), np.array([1.0, 0.6])
     rir = sum(a * np.sinc(0.5 * (k - t)) for t, a in zip(arrivals, amplitudes))
 
-    def timing_error():
-        found = peaks_module.find_peaks_per_channel(rir[None], start=150, end=260, threshold=0.05, bandwidth=0.5,
-                                                    sidelobes=0.21)[0]
+    def timing_error(refit: bool) -> float:
+        found = find_peaks_per_channel(rir[None], start=150, end=260, threshold=0.05, bandwidth=0.5, sidelobes=0.21,
+                                       sidelobe_refit=refit)[0]
         return np.max(np.abs(np.sort(found.delays_samples) - arrivals)) if len(found) == 2 else np.inf
 
-    cleaned = timing_error()
-    monkeypatch.setattr(peaks_module, "SIDELOBE_ROUNDS", 0)
-    assert cleaned < 0.01 and timing_error() > 0.05
+    assert timing_error(True) < 0.01 and timing_error(False) > 0.05
 
 
 def test_a_pulse_rings_where_its_sidelobes_are_the_sincs_and_not_where_noise_alone_lifts_them():
