@@ -26,11 +26,12 @@ def explained_as_image(
     tolerance_m: float | NDArray[np.float64] = EXPLAINED_M,
     max_order: int = 2,
 ) -> NDArray[np.bool_]:
-    """Whether the image source (world frame) is the loudspeaker mirrored in two to
-    `max_order` different known planes in turn: a higher-order echo, whose bisector plane is a
-    phantom. (A plane used twice adds nothing new: between perpendicular walls the mirrors
-    commute, so floor, wall, floor is the wall's own first-order image.) In a small room third-order echoes are strong
-    enough to be heard; a robot driving along a wall sees their phantom planes stay put.
+    """Whether the image source is the loudspeaker mirrored in two to `max_order` different
+    known planes in turn (all in one frame: the world's for the map, the robot's for one scan):
+    a higher-order echo, whose bisector plane is a phantom. (A plane used twice adds nothing
+    new: between perpendicular walls the mirrors commute, so floor, wall, floor is the wall's
+    own first-order image.) In a small room third-order echoes are strong enough to be heard;
+    a robot driving along a wall sees their phantom planes stay put.
 
     Several echoes at once: `virtual_source` and `source` (S, 3), `tolerance_m` (S,) or one
     value; the answer is then (S,), else a 0-d array."""
