@@ -45,6 +45,9 @@ MERGED_SIGMA_SAMPLES = 0.3
 BENT_SIGMA_SAMPLES = 1.0
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
+#: Spread (of the log) of amplitude x path across one source's channels, noise aside: what
+#: ranks groups (the 90th percentile of true groups' spread in hybrid rooms is 0.04).
+AMPLITUDE_MODEL_SPREAD = 0.05
 #: Noise widens that ratio by this many standard deviations of the log-amplitudes.
 AMPLITUDE_SIGMAS = 3.0
 
@@ -118,7 +121,6 @@ def group_consistent(
     chi2_gate: float = CHI2_GATE,
     amplitude_sigmas: Sequence[NDArray[np.float64]] | None = None,
     bent: Sequence[NDArray[np.bool_]] | None = None,
-    weak: Sequence[NDArray[np.bool_]] | None = None,
 ) -> Groups:
     """Groups of one peak per channel that a single point source explains.
 
@@ -139,9 +141,6 @@ def group_consistent(
     bent : M arrays of bool, optional
         Peaks whose pulse fit an unresolved arrival bent: a group with one such peak is
         located from its other three channels.
-    weak : M arrays of bool, optional
-        Peaks that stand out of their floor too little to count on their own: a group holds
-        at most one.
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
@@ -162,22 +161,28 @@ def group_consistent(
     echoes = np.where(ratio >= MERGED_AMPLITUDE_RATIO, np.clip(np.rint(ratio), 2, MAX_MERGED), 1)
     single = np.log(strength / echoes)
     allowed = np.full(single.shape[:1] + (n_channels, n_channels), np.log(AMPLITUDE_SPREAD))
+    relative = np.zeros(single.shape)
     if amplitude_sigmas is not None:
         relative = np.stack([amplitude_sigmas[ch][index[:, ch]] for ch in range(n_channels)], axis=1) / np.maximum(amps, 1e-300)
         allowed = allowed + AMPLITUDE_SIGMAS * np.hypot(relative[:, :, None], relative[:, None, :])
     consistent = np.all(np.abs(single[:, :, None] - single[:, None, :]) <= allowed, axis=(1, 2))
-    if weak is not None:  # one weak peak may join three that stand out on their own, no more
-        consistent &= np.sum([weak[ch][index[:, ch]] for ch in range(n_channels)], axis=0) <= 1
+    # how far the channels' amplitudes x paths lie from their mean, in their standard deviations
+    # (the noise's and AMPLITUDE_MODEL_SPREAD): a chance combination's spread more, a source's less
+    weight = 1.0 / (relative**2 + AMPLITUDE_MODEL_SPREAD**2)
+    centre = np.sum(single * weight, axis=1, keepdims=True) / np.sum(weight, axis=1, keepdims=True)
+    amplitude_chi2 = np.sum((single - centre) ** 2 * weight, axis=1)
     # only combinations whose amplitudes agree are located
-    index, times, echoes = index[consistent], times[consistent], echoes[consistent]
+    index, times, echoes, amplitude_chi2 = index[consistent], times[consistent], echoes[consistent], amplitude_chi2[consistent]
     merged = echoes > 1
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
     passed = np.flatnonzero(located.chi2 <= chi2_gate)
-    # groups that read every peak as one echo first, best residual first: a weak stray peak in
-    # one channel with the other three read as merged echoes fits the ranges about as well by
-    # chance (one degree of freedom), and would take those peaks from the true group
-    passed = passed[np.lexsort((located.chi2[passed], np.any(merged[passed], axis=1)))]
+    # groups that read every peak as one echo first: a weak stray peak in one channel with the
+    # other three read as merged echoes fits the ranges about as well by chance (one degree of
+    # freedom), and would take those peaks from the true group. Of those, the best fit of
+    # ranges and amplitudes together first: by the ranges alone a chance combination sharing a
+    # peak with a true group ranks above it about as often as below
+    passed = passed[np.lexsort((located.chi2[passed] + amplitude_chi2[passed], np.any(merged[passed], axis=1)))]
     order = _hand_out(passed, index, echoes.astype(np.int64), padded.shape[1])
     order = order[np.argsort(times[order].mean(axis=1))] if order.size else order
     result = Located(located.positions[order], located.covariances[order], located.chi2[order])
@@ -191,9 +196,9 @@ def group_consistent(
         # again from the other three. (Where several hold merged peaks, as for the floor and
         # ceiling seen from half height, the echoes coincide by symmetry and are kept.)
         g = order[relocate]
-        widened = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
-        widened = np.where(chosen_bent[relocate], np.maximum(widened, BENT_SIGMA_SAMPLES), widened)
-        again = locate(times[g] / samples_per_metre, microphones, widened / samples_per_metre)
+        spread = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
+        spread = np.where(chosen_bent[relocate], np.maximum(spread, BENT_SIGMA_SAMPLES), spread)
+        again = locate(times[g] / samples_per_metre, microphones, spread / samples_per_metre)
         result.positions[relocate] = again.positions
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2

@@ -84,3 +84,15 @@ def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
                 depth += 1
                 next_plane[depth] = 0
     return explained
+
+
+def partner_images(virtual_source: NDArray[np.float64], source: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(2, 3): the first-order image source of each wall B that would make `virtual_source`
+    the second-order image of `plane` (A) and B: mirrored in A then B (B bisects the
+    loudspeaker's image in A and the echo's), or in B then A (B's image is the echo's mirrored
+    in A)."""
+    in_a = mirror(source, plane)
+    normal = virtual_source - in_a
+    normal = normal / max(float(np.linalg.norm(normal)), 1e-12)
+    bisector = np.append(normal, -normal @ (in_a + virtual_source) / 2.0)
+    return np.stack([mirror(source, bisector), mirror(virtual_source, plane)])

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
-from frontend.images import explained_as_image
+from frontend.images import explained_as_image, partner_images
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve
 from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
@@ -257,7 +257,9 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # the pulse model's own error, as the direct sound shows it, floors every peak's timing
     timing_floor = max(settings.timing_floor_samples, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
-    delays, amplitudes, sigmas, noises, blended, weak = [], [], [], [], [], []
+    delays, amplitudes, sigmas, noises, blended = [], [], [], [], []
+    found_delays: list[NDArray[np.float64]] = []
+    found_strengths: list[NDArray[np.float64]] = []
     expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre) + latency
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
@@ -265,6 +267,8 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         sidelobe_refit=settings.sidelobe_refit,
     )):
         assert peaks.fit_residuals is not None  # the pulse fit always leaves its residuals
+        found_delays.append(peaks.delays_samples - latency)
+        found_strengths.append(np.abs(peaks.amplitudes) * found_delays[-1])
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
         # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
         local = local_floor(h[channel], peaks.delays_samples)
@@ -272,12 +276,11 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         # floor well above the noise measured at the end of the response), it is the floor
         diffuse = local > DIFFUSE_FACTOR * peaks.noise_sigma
         floor = np.where(diffuse, local, peaks.noise_sigma)
-        # there an echo must stand out of the floor around it as it must out of the noise
-        # elsewhere (peaks of the tail itself pass a threshold set by the noise at the end),
-        # or, in one channel of a group, by `weak_sigmas`
+        # there an echo must stand out of the floor around it by `diffuse_sigmas` (peaks of the
+        # tail itself pass a threshold set by the noise at the end); the tail is no white noise,
+        # and the grouping's tests across four channels keep out what chance lifts that far
         standing = np.abs(peaks.amplitudes) / np.maximum(local, 1e-300)
-        kept = ~diffuse | (standing > settings.weak_sigmas)
-        weak.append((diffuse & (standing <= settings.detection_sigmas))[kept])
+        kept = ~diffuse | (standing > settings.diffuse_sigmas)
         floor, residuals, amplitude = floor[kept], peaks.fit_residuals[kept], peaks.amplitudes[kept]
         noise = np.maximum(floor, np.sqrt(residuals / 3.0))
         spread = noise / np.maximum(np.abs(amplitude), 1e-300) / np.sqrt(information)
@@ -288,7 +291,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         blended.append(residuals > np.maximum(settings.misfit_sigmas**2 * floor**2, (misfit * amplitude) ** 2))
     groups = group_consistent(
         delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises,
-        bent=blended, weak=weak,
+        bent=blended,
     )
     if len(groups) == 0:
         return []
@@ -296,7 +299,11 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     normals, offsets = wall_bisector(virtual, array.source)
     jacobian = wall_point_jacobian(virtual, array.source)
     covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
-    confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings)
+    strengths = np.median([np.abs(amplitudes[ch][groups.peak_index[:, ch]]) * groups.delays_samples[:, ch] for ch in range(h.shape[0])], axis=0)
+    # every peak found, whether or not it stood out enough to be grouped: an echo off a wall
+    # too faint to be heard on its own may still show that another echo came off it as well
+    found = FoundPeaks(found_delays, found_strengths, array.microphones, samples_per_metre)
+    confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings, strengths, found)
     # an echo bent by an unresolved neighbour gives a less certain wall, unless one channel
     # alone was bent and the other three, which the grouping then located it from, fix the
     # wall's direction to within `bent_angle_sigma_deg`
@@ -355,16 +362,49 @@ MAX_EXPLAINERS = 12
 #: Its tolerance grows with the echo's path by this much per metre: the mirrors' angle
 #: errors (a few tenths of a degree through a band-limited chain) move an image so.
 IMAGE_TOLERANCE_PER_PATH = 0.02
+#: A wall the scan did not hear shows in the response where every channel has a peak within
+#: this many samples of its echo's arrival, all shifted alike by up to the image's own error
+#: (PARTNER_SHIFT_PER_PATH of the echo's path: the walls' angle errors move the partner) ...
+PARTNER_TOLERANCE_SAMPLES = 1.0
+PARTNER_SHIFT_PER_PATH = 0.01
+#: ... at least this many times as strong (amplitude x path) as the echo it would explain
+#: (a first-order echo loses one reflection less; absorption and the diffuse field spread it).
+PARTNER_STRENGTH = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class FoundPeaks:
+    """Every peak the pulse fit found in each channel, heard or not: times of flight (samples)
+    and strengths (|amplitude| x time of flight)."""
+
+    delays: list[NDArray[np.float64]]
+    strengths: list[NDArray[np.float64]]
+    microphones: NDArray[np.float64]
+    samples_per_metre: float
+
+    def echo_of(self, image: NDArray[np.float64], strength: float, shift_samples: float) -> bool:
+        """Whether every channel has a peak `strength` strong where the echo of `image`
+        arrives, within PARTNER_TOLERANCE_SAMPLES, the arrivals all shifted alike by at most
+        `shift_samples`."""
+        arrivals = np.linalg.norm(self.microphones - image[None, :], axis=1) * self.samples_per_metre
+        strong = [d[s >= strength] for d, s in zip(self.delays, self.strengths)]
+        for first in strong[0][np.abs(strong[0] - arrivals[0]) <= shift_samples]:
+            shift = first - arrivals[0]
+            if all(np.any(np.abs(d - t - shift) <= PARTNER_TOLERANCE_SAMPLES) for d, t in zip(strong[1:], arrivals[1:])):
+                return True
+        return False
 
 
 def _first_order_confidence(
     normals: NDArray[np.float64], offsets: NDArray[np.float64], virtual: NDArray[np.float64], source: NDArray[np.float64],
-    settings: FrontendSettings,
+    settings: FrontendSettings, strengths: NDArray[np.float64] | None = None, found: FoundPeaks | None = None,
 ) -> NDArray[np.float64]:
     """`phantom_confidence` for a wall whose point lies behind a nearer observed wall, or
     whose image source is the loudspeaker mirrored in two or three walls of the same scan
     heard at shorter paths (a corner's or an edge's echo, whose bisector plane touches both
-    walls and so lies behind neither); else 1."""
+    walls and so lies behind neither), or in one such wall and one the scan did not hear but
+    whose own echo the response holds (`found`: a peak in every channel where it arrives,
+    `PARTNER_STRENGTH` times the echo's `strengths`); else 1."""
     points = wall_points(normals, offsets)
     signed = points @ normals.T + offsets[None, :]  # [j, i]: wall j's point against plane i
     phantom = np.any((signed < -settings.behind_tolerance_m) & (offsets[None, :] < offsets[:, None]), axis=1)
@@ -377,10 +417,27 @@ def _first_order_confidence(
         for g in np.argsort(path):
             if phantom[g]:
                 continue
-            if len(explainers) >= 2 and explained_as_image(
-                virtual[g], source, planes[explainers[:MAX_EXPLAINERS]], tolerance[g], max_order=3
+            nearest = planes[explainers[:MAX_EXPLAINERS]]
+            if len(explainers) >= 2 and explained_as_image(virtual[g], source, nearest, tolerance[g], max_order=3):
+                phantom[g] = True
+            elif found is not None and strengths is not None and _off_unheard_wall(
+                virtual[g], source, nearest, path[g], strengths[g], tolerance[g], found
             ):
                 phantom[g] = True
             else:
                 explainers.append(int(g))
     return np.where(phantom, settings.phantom_confidence, 1.0)
+
+
+def _off_unheard_wall(
+    virtual: NDArray[np.float64], source: NDArray[np.float64], walls: NDArray[np.float64], path: float, strength: float,
+    tolerance_m: float, found: FoundPeaks,
+) -> bool:
+    """Whether the echo is the loudspeaker mirrored in one of `walls` and in a wall whose own,
+    shorter, echo the response holds though the scan did not hear it."""
+    shift = PARTNER_TOLERANCE_SAMPLES + PARTNER_SHIFT_PER_PATH * path * found.samples_per_metre
+    for wall in walls:
+        for partner in partner_images(virtual, source, wall):
+            if np.linalg.norm(partner - source) < path - tolerance_m and found.echo_of(partner, PARTNER_STRENGTH * strength, shift):
+                return True
+    return False

@@ -118,10 +118,10 @@ class FrontendSettings:
         "(default method; 0: none assumed)", low=0.0,
     )
     detection_sigmas: float = setting(NOISE_SIGMAS, "a peak is an echo above this many noise standard deviations", above=0.0)
-    weak_sigmas: float = setting(
-        NOISE_SIGMAS, "where the room's diffuse tail is the floor, an echo in one channel of a group may stand out "
-        "of it by this many of its standard deviations, the other three by detection_sigmas (4.5 hears 6 % more "
-        "walls through a band-limited chain, and 0.1 more false ones a pose)", above=0.0,
+    diffuse_sigmas: float = setting(
+        3.0, "where the room's diffuse tail is the floor, an echo must stand out of it by this many of its standard "
+        "deviations (measured around the echo); through a 300-8000 Hz chain 3 hears 85 % of the walls near, 6 hears 71 %, "
+        "2.5 no more than 3 and more false ones", above=0.0,
     )
     expected_sigmas: float = setting(
         EXPECTED_SIGMAS, "the lower threshold (noise standard deviations) near an echo the map predicts", above=0.0
@@ -153,7 +153,8 @@ class FrontendSettings:
     )
     image_tolerance_m: float | None = setting(
         0.1, "an echo whose image source lies this near (m; 2 % of its path where more) the loudspeaker mirrored "
-        "in two or three nearer walls of the same scan is a higher-order phantom (default method); unset: not tested",
+        "in two or three nearer walls of the same scan, or in one and in a wall whose echo the response holds unheard, "
+        "is a higher-order phantom (default method); unset: not tested",
         above=0.0,
     )
     grouping_chi2: float = setting(

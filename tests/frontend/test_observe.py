@@ -10,6 +10,8 @@ from frontend import observe_walls
 from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from frontend.grouping import group_consistent
+from frontend.images import mirror
+from frontend.observe import FoundPeaks, _off_unheard_wall
 from frontend.settings import FrontendSettings
 from frontend.peaks import RELATIVE_FLOOR
 from frontend.mls import deconvolve
@@ -347,6 +349,38 @@ def test_echoes_off_two_walls_of_the_same_scan_are_not_taken_for_walls():
     assert usable >= 30 and images <= 1 and untested >= 20
 
 
+def _peaks_at(images: list[np.ndarray], drop_channel: int | None = None) -> FoundPeaks:
+    """Every microphone hears each image's echo at its exact arrival, strength 1, except
+    `drop_channel`, which hears none."""
+    arrivals = np.linalg.norm(DEFAULT_ARRAY.microphones[:, None, :] - np.array(images)[None], axis=2) * FS / C
+    delays = [row if ch != drop_channel else np.zeros(0) for ch, row in enumerate(arrivals)]
+    return FoundPeaks(delays, [np.ones(d.size) for d in delays], DEFAULT_ARRAY.microphones, FS / C)
+
+
+@pytest.mark.parametrize("a_first", [True, False])
+def test_an_echo_off_a_heard_wall_and_an_unheard_one_whose_echo_the_response_holds_is_a_phantom(a_first):
+    rng = np.random.default_rng(5)
+    source = DEFAULT_ARRAY.source
+    tried = 0
+    for _ in range(40):
+        a, b, c = (np.append(n / np.linalg.norm(n), rng.uniform(1.0, 3.0)) for n in rng.normal(size=(3, 3)))
+        image = mirror(mirror(source, a), b) if a_first else mirror(mirror(source, b), a)
+        path = float(np.linalg.norm(image - source))
+        if np.linalg.norm(mirror(source, b) - source) > path - 0.2:
+            continue  # the partner's own echo must come first
+        tried += 1
+        walls = a[None, :]
+        heard = lambda found: _off_unheard_wall(image, source, walls, path, 1.0, 0.1, found)  # noqa: E731
+        assert heard(_peaks_at([mirror(source, a), mirror(source, b)]))
+        assert not heard(_peaks_at([mirror(source, a), mirror(source, b)], drop_channel=int(rng.integers(4))))
+        assert not heard(_peaks_at([mirror(source, a), mirror(source, c)]))
+        # a wall's own first-order echo is no phantom, whatever else the response holds
+        own = mirror(source, c)
+        assert not _off_unheard_wall(own, source, walls, float(np.linalg.norm(own - source)), 1.0, 0.1,
+                                     _peaks_at([mirror(source, a), mirror(source, b)]))
+    assert tried >= 10
+
+
 def test_a_walls_angle_sigma_is_its_points_spread_across_the_normal_over_the_distance():
     from frontend.observe import angle_sigmas_deg
 
@@ -364,14 +398,6 @@ def _one_echo(source: np.ndarray, error_samples: np.ndarray | None = None):
     delays = delays + (0.0 if error_samples is None else error_samples)
     amplitude = 1.0 / delays
     return [np.array([d]) for d in delays], [np.array([a]) for a in amplitude], [np.array([0.02])] * 4
-
-
-def test_a_group_holds_at_most_one_weak_peak():
-    delays, amplitudes, sigmas = _one_echo(np.array([2.0, 1.0, -0.5]))
-    group = lambda weak: group_consistent(delays, amplitudes, sigmas, DEFAULT_ARRAY.microphones, FS / C,  # noqa: E731
-                                          weak=[np.array([w]) for w in weak])
-    assert len(group([True, False, False, False])) == 1
-    assert len(group([True, False, True, False])) == 0
 
 
 def test_a_group_with_one_bent_peak_is_located_from_the_other_three():
