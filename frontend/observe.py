@@ -303,7 +303,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # every peak found, whether or not it stood out enough to be grouped: an echo off a wall
     # too faint to be heard on its own may still show that another echo came off it as well
     found = FoundPeaks(found_delays, found_strengths, array.microphones, samples_per_metre)
-    confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings, strengths, found)
+    confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings, strengths, found, groups.located.covariances)
     # an echo bent by an unresolved neighbour gives a less certain wall, unless one channel
     # alone was bent and the other three, which the grouping then located it from, fix the
     # wall's direction to within `bent_angle_sigma_deg`
@@ -363,10 +363,13 @@ MAX_EXPLAINERS = 12
 #: errors (a few tenths of a degree through a band-limited chain) move an image so.
 IMAGE_TOLERANCE_PER_PATH = 0.02
 #: A wall the scan did not hear shows in the response where every channel has a peak within
-#: this many samples of its echo's arrival, all shifted alike by up to the image's own error
-#: (PARTNER_SHIFT_PER_PATH of the echo's path: the walls' angle errors move the partner) ...
+#: this many samples of its echo's arrival, all shifted alike by up to the error its position
+#: takes from the echo's image and the heard wall: PARTNER_SHIFT_PER_PATH of the echo's path
+#: (the wall's angle error), or PARTNER_SPREAD_SIGMAS standard deviations of the image's
+#: position where more (a far image through a band-limited chain is known to 0.1 m) ...
 PARTNER_TOLERANCE_SAMPLES = 1.0
 PARTNER_SHIFT_PER_PATH = 0.01
+PARTNER_SPREAD_SIGMAS = 3.0
 #: ... at least this many times as strong (amplitude x path) as the echo it would explain
 #: (a first-order echo loses one reflection less; absorption and the diffuse field spread it).
 PARTNER_STRENGTH = 0.5
@@ -398,13 +401,15 @@ class FoundPeaks:
 def _first_order_confidence(
     normals: NDArray[np.float64], offsets: NDArray[np.float64], virtual: NDArray[np.float64], source: NDArray[np.float64],
     settings: FrontendSettings, strengths: NDArray[np.float64] | None = None, found: FoundPeaks | None = None,
+    covariances: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """`phantom_confidence` for a wall whose point lies behind a nearer observed wall, or
     whose image source is the loudspeaker mirrored in two or three walls of the same scan
     heard at shorter paths (a corner's or an edge's echo, whose bisector plane touches both
     walls and so lies behind neither), or in one such wall and one the scan did not hear but
     whose own echo the response holds (`found`: a peak in every channel where it arrives,
-    `PARTNER_STRENGTH` times the echo's `strengths`); else 1."""
+    `PARTNER_STRENGTH` times the echo's `strengths`; `covariances` of the image sources say
+    how well known that arrival is); else 1."""
     points = wall_points(normals, offsets)
     signed = points @ normals.T + offsets[None, :]  # [j, i]: wall j's point against plane i
     phantom = np.any((signed < -settings.behind_tolerance_m) & (offsets[None, :] < offsets[:, None]), axis=1)
@@ -421,7 +426,8 @@ def _first_order_confidence(
             if len(explainers) >= 2 and explained_as_image(virtual[g], source, nearest, tolerance[g], max_order=3):
                 phantom[g] = True
             elif found is not None and strengths is not None and _off_unheard_wall(
-                virtual[g], source, nearest, path[g], strengths[g], tolerance[g], found
+                virtual[g], source, nearest, path[g], strengths[g], tolerance[g], found,
+                0.0 if covariances is None else float(np.sqrt(np.trace(covariances[g]))),
             ):
                 phantom[g] = True
             else:
@@ -431,11 +437,12 @@ def _first_order_confidence(
 
 def _off_unheard_wall(
     virtual: NDArray[np.float64], source: NDArray[np.float64], walls: NDArray[np.float64], path: float, strength: float,
-    tolerance_m: float, found: FoundPeaks,
+    tolerance_m: float, found: FoundPeaks, spread_m: float = 0.0,
 ) -> bool:
     """Whether the echo is the loudspeaker mirrored in one of `walls` and in a wall whose own,
-    shorter, echo the response holds though the scan did not hear it."""
-    shift = PARTNER_TOLERANCE_SAMPLES + PARTNER_SHIFT_PER_PATH * path * found.samples_per_metre
+    shorter, echo the response holds though the scan did not hear it; `spread_m` is the
+    standard deviation of the echo's image source (the root of its covariance's trace)."""
+    shift = PARTNER_TOLERANCE_SAMPLES + max(PARTNER_SHIFT_PER_PATH * path, PARTNER_SPREAD_SIGMAS * spread_m) * found.samples_per_metre
     for wall in walls:
         for partner in partner_images(virtual, source, wall):
             if np.linalg.norm(partner - source) < path - tolerance_m and found.echo_of(partner, PARTNER_STRENGTH * strength, shift):
