@@ -9,7 +9,7 @@ a window.
 combination of peaks in the other channels that the array's geometry allows (no two arrivals
 further apart than the microphones are), locates the virtual source of each, and keeps the
 combinations whose range residual is consistent with the timing noise. Peaks are then handed
-out best residual first, each once, so two echoes in one window are resolved into two groups
+out best fit first (the ranges' residual and the amplitudes' spread together), each once, so two echoes in one window are resolved into two groups
 when the data allow it and otherwise dropped, never merged into one wrong wall. Last, a peak
 about twice as strong as the rest of a consistent group may serve a second group: two echoes
 of equal path in that channel (the floor and ceiling seen from half-height, for instance).
@@ -196,9 +196,9 @@ def group_consistent(
         # again from the other three. (Where several hold merged peaks, as for the floor and
         # ceiling seen from half height, the echoes coincide by symmetry and are kept.)
         g = order[relocate]
-        spread = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
-        spread = np.where(chosen_bent[relocate], np.maximum(spread, BENT_SIGMA_SAMPLES), spread)
-        again = locate(times[g] / samples_per_metre, microphones, spread / samples_per_metre)
+        widened = np.where(merged[g], np.maximum(sigmas[g], MERGED_SIGMA_SAMPLES), sigmas[g])
+        widened = np.where(chosen_bent[relocate], np.maximum(widened, BENT_SIGMA_SAMPLES), widened)
+        again = locate(times[g] / samples_per_metre, microphones, widened / samples_per_metre)
         result.positions[relocate] = again.positions
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2
