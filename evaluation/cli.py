@@ -71,8 +71,9 @@ def _add_setting_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = 
             kind = hints[f.name]
             arguments = [a for a in typing.get_args(kind) if a is not type(None)]
             kind = arguments[0] if typing.get_origin(kind) is not tuple and arguments else kind
+            shown = f"{f.metadata['doc']} (default: {_shown(getattr(values, f.name))})"
             options: dict[str, Any] = {"dest": f"{section.name}.{f.name}", "default": None,
-                                       "help": f"{f.metadata['doc']} (default: {_shown(getattr(values, f.name))})"}
+                                       "help": shown.replace("%", "%%")}  # argparse formats help with %
             if typing.get_origin(kind) is tuple and typing.get_args(kind)[-1] is Ellipsis:  # x,y;x,y;...
                 options.update(type=_corners, metavar="X1,Y1;X2,Y2;...")
             elif typing.get_origin(kind) is tuple:

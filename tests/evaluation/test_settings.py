@@ -139,6 +139,11 @@ def test_version_and_help_exit_zero(capsys):
     with pytest.raises(SystemExit) as caught:
         main(["--version"])
     assert caught.value.code == 0 and "acoustic-slam" in capsys.readouterr().out
+    # every command's help, whose texts (the settings' docs) hold per cent signs
+    for command in ("explore", "record", "evaluate", "sweep", "config", "reproduce"):
+        with pytest.raises(SystemExit) as caught:
+            main([command, "--help"])
+        assert caught.value.code == 0 and "usage" in capsys.readouterr().out
 
 
 def test_the_printed_tree_is_a_valid_file_for_explore(tmp_path, capsys):
