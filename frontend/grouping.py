@@ -166,23 +166,23 @@ def group_consistent(
         relative = np.stack([amplitude_sigmas[ch][index[:, ch]] for ch in range(n_channels)], axis=1) / np.maximum(amps, 1e-300)
         allowed = allowed + AMPLITUDE_SIGMAS * np.hypot(relative[:, :, None], relative[:, None, :])
     consistent = np.all(np.abs(single[:, :, None] - single[:, None, :]) <= allowed, axis=(1, 2))
-    # how far the channels' amplitudes x paths lie from their mean, in their standard deviations
-    # (the noise's and AMPLITUDE_MODEL_SPREAD): a chance combination's spread more, a source's less
-    weight = 1.0 / (relative**2 + AMPLITUDE_MODEL_SPREAD**2)
-    centre = np.sum(single * weight, axis=1, keepdims=True) / np.sum(weight, axis=1, keepdims=True)
-    amplitude_chi2 = np.sum((single - centre) ** 2 * weight, axis=1)
     # only combinations whose amplitudes agree are located
-    index, times, echoes, amplitude_chi2 = index[consistent], times[consistent], echoes[consistent], amplitude_chi2[consistent]
+    index, times, echoes, single, relative = index[consistent], times[consistent], echoes[consistent], single[consistent], relative[consistent]
     merged = echoes > 1
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)
     passed = np.flatnonzero(located.chi2 <= chi2_gate)
+    # how far the channels' amplitudes x paths lie from their mean, in their standard deviations
+    # (the noise's and AMPLITUDE_MODEL_SPREAD): a chance combination's spread more, a source's less
+    weight = 1.0 / (relative[passed] ** 2 + AMPLITUDE_MODEL_SPREAD**2)
+    centre = np.sum(single[passed] * weight, axis=1, keepdims=True) / np.sum(weight, axis=1, keepdims=True)
+    amplitude_chi2 = np.sum((single[passed] - centre) ** 2 * weight, axis=1)
     # groups that read every peak as one echo first: a weak stray peak in one channel with the
     # other three read as merged echoes fits the ranges about as well by chance (one degree of
     # freedom), and would take those peaks from the true group. Of those, the best fit of
     # ranges and amplitudes together first: by the ranges alone a chance combination sharing a
     # peak with a true group ranks above it about as often as below
-    passed = passed[np.lexsort((located.chi2[passed] + amplitude_chi2[passed], np.any(merged[passed], axis=1)))]
+    passed = passed[np.lexsort((located.chi2[passed] + amplitude_chi2, np.any(merged[passed], axis=1)))]
     order = _hand_out(passed, index, echoes.astype(np.int64), padded.shape[1])
     order = order[np.argsort(times[order].mean(axis=1))] if order.size else order
     result = Located(located.positions[order], located.covariances[order], located.chi2[order])
