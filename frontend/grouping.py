@@ -9,8 +9,9 @@ a window.
 combination of peaks in the other channels that the array's geometry allows (no two arrivals
 further apart than the microphones are), locates the virtual source of each, and keeps the
 combinations whose range residual is consistent with the timing noise. Peaks are then handed
-out best fit first (the ranges' residual and the amplitudes' spread together), each once, so two echoes in one window are resolved into two groups
-when the data allow it and otherwise dropped, never merged into one wrong wall. Last, a peak
+out best fit first (the ranges' residual and the amplitudes' spread together), each once, so
+two echoes in one window are resolved into two groups when the data allow it and otherwise
+dropped, never merged into one wrong wall. Last, a peak
 about twice as strong as the rest of a consistent group may serve a second group: two echoes
 of equal path in that channel (the floor and ceiling seen from half-height, for instance).
 """
@@ -167,7 +168,8 @@ def group_consistent(
         allowed = allowed + AMPLITUDE_SIGMAS * np.hypot(relative[:, :, None], relative[:, None, :])
     consistent = np.all(np.abs(single[:, :, None] - single[:, None, :]) <= allowed, axis=(1, 2))
     # only combinations whose amplitudes agree are located
-    index, times, echoes, single, relative = index[consistent], times[consistent], echoes[consistent], single[consistent], relative[consistent]
+    index, times, echoes = index[consistent], times[consistent], echoes[consistent]
+    single, relative = single[consistent], relative[consistent]
     merged = echoes > 1
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     located = locate(times / samples_per_metre, microphones, sigmas / samples_per_metre)

@@ -299,7 +299,8 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     normals, offsets = wall_bisector(virtual, array.source)
     jacobian = wall_point_jacobian(virtual, array.source)
     covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
-    strengths = np.median([np.abs(amplitudes[ch][groups.peak_index[:, ch]]) * groups.delays_samples[:, ch] for ch in range(h.shape[0])], axis=0)
+    strengths = np.median([np.abs(amplitudes[ch][groups.peak_index[:, ch]]) * groups.delays_samples[:, ch]
+                           for ch in range(h.shape[0])], axis=0)
     # every peak found, whether or not it stood out enough to be grouped: an echo off a wall
     # too faint to be heard on its own may still show that another echo came off it as well
     found = FoundPeaks(found_delays, found_strengths, array.microphones, samples_per_metre)
@@ -400,8 +401,7 @@ class FoundPeaks:
 
 def _first_order_confidence(
     normals: NDArray[np.float64], offsets: NDArray[np.float64], virtual: NDArray[np.float64], source: NDArray[np.float64],
-    settings: FrontendSettings, strengths: NDArray[np.float64] | None = None, found: FoundPeaks | None = None,
-    covariances: NDArray[np.float64] | None = None,
+    settings: FrontendSettings, strengths: NDArray[np.float64], found: FoundPeaks, covariances: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """`phantom_confidence` for a wall whose point lies behind a nearer observed wall, or
     whose image source is the loudspeaker mirrored in two or three walls of the same scan
@@ -425,9 +425,8 @@ def _first_order_confidence(
             nearest = planes[explainers[:MAX_EXPLAINERS]]
             if len(explainers) >= 2 and explained_as_image(virtual[g], source, nearest, tolerance[g], max_order=3):
                 phantom[g] = True
-            elif found is not None and strengths is not None and _off_unheard_wall(
-                virtual[g], source, nearest, path[g], strengths[g], tolerance[g], found,
-                0.0 if covariances is None else float(np.sqrt(np.trace(covariances[g]))),
+            elif _off_unheard_wall(
+                virtual[g], source, nearest, path[g], strengths[g], tolerance[g], found, float(np.sqrt(np.trace(covariances[g])))
             ):
                 phantom[g] = True
             else:
