@@ -97,7 +97,12 @@ def room_height(scenario: Scenario) -> float:
 
 
 if __name__ == "__main__":
-    chain = sys.argv[4] if len(sys.argv) > 4 else "broadband"
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 10, int(sys.argv[2]) if len(sys.argv) > 2 else 0,
-         sys.argv[3] if len(sys.argv) > 3 else "polygon",
-         None if chain == "broadband" else tuple(float(f) for f in chain.split("-")))
+    kind, chain = (sys.argv[3] if len(sys.argv) > 3 else "polygon"), (sys.argv[4] if len(sys.argv) > 4 else "broadband")
+    try:
+        band = None if chain == "broadband" else tuple(float(f) for f in chain.split("-"))
+    except ValueError:
+        band = ()
+    if kind not in ("polygon", "shoebox") or (band is not None and len(band) != 2):
+        print(f"usage: bench_hybrid_rooms.py [ROOMS] [SEED] [polygon|shoebox] [broadband|LO-HI], not {kind!r} {chain!r}", file=sys.stderr)
+        sys.exit(2)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 10, int(sys.argv[2]) if len(sys.argv) > 2 else 0, kind, band)
