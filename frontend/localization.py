@@ -82,6 +82,29 @@ def locate(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike
     return Located(positions=position, covariances=covariances, chi2=chi2)
 
 
+def linear_chi2(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike) -> NDArray[np.float64]:
+    """The chi-square of four ranges' one inconsistency, to first order, without iterating.
+
+    The differenced range equations fix the source v exactly from four ranges; what is left is
+    e = |v - m_0| - r_0, and e^2 / var(e), with var(e) propagated from the range variances,
+    is `locate`'s chi-square to first order. A cheap gate before the full fit.
+
+    Parameters as for `locate`, with M = 4 microphones.
+    """
+    r = np.atleast_2d(np.asarray(ranges_m, dtype=np.float64))
+    mics = np.asarray(microphones, dtype=np.float64)
+    if mics.shape[0] != 4:
+        raise ValueError("linear_chi2 takes four microphones")
+    sigma = np.broadcast_to(np.asarray(range_sigma_m, dtype=np.float64), r.shape)
+    solve = np.linalg.inv(2.0 * (mics[1:] - mics[0]))
+    rhs = (np.sum(mics[1:] ** 2, axis=1) - np.sum(mics[0] ** 2))[None, :] - (r[:, 1:] ** 2 - r[:, :1] ** 2)
+    towards = rhs @ solve.T - mics[0]
+    distance = np.linalg.norm(towards, axis=1)
+    along = (towards / np.maximum(distance, 1e-12)[:, None]) @ solve  # u . (dv/d rhs_j)
+    gradient = np.concatenate([(2.0 * r[:, 0] * along.sum(axis=1) - 1.0)[:, None], -2.0 * r[:, 1:] * along], axis=1)
+    return (distance - r[:, 0]) ** 2 / np.maximum(np.sum((gradient * sigma) ** 2, axis=1), 1e-300)
+
+
 @njit(cache=True)
 def _gauss_newton(start, mics, ranges, weights):
     """GAUSS_NEWTON_ITERATIONS weighted Gauss-Newton steps on each group's ranges from its

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
@@ -333,10 +334,25 @@ def local_floor(rir: NDArray[np.float64], delays: NDArray[np.float64]) -> NDArra
     LOCAL_WINDOW samples either side, less LOCAL_GAP samples either side of the echo. Where a
     room reverberates, the diffuse tail around each echo is far above the noise at the end of
     the response; in a sparse response the median is of empty samples and the floor is zero."""
-    index = np.rint(np.asarray(delays)).astype(np.int64)
-    offsets = np.concatenate([np.arange(-LOCAL_WINDOW, -LOCAL_GAP), np.arange(LOCAL_GAP + 1, LOCAL_WINDOW + 1)])
-    samples = np.clip(index[:, None] + offsets[None, :], 0, rir.size - 1)
-    return 1.4826 * np.median(np.abs(rir[samples]), axis=1) if index.size else np.zeros(0)
+    index = np.rint(np.asarray(delays, dtype=np.float64)).astype(np.int64)
+    return 1.4826 * _local_medians(np.ascontiguousarray(rir, dtype=np.float64), index, LOCAL_WINDOW, LOCAL_GAP)
+
+
+@njit(cache=True)
+def _local_medians(rir, index, window, gap):
+    """Median |rir| over k - window .. k - gap - 1 and k + gap + 1 .. k + window (indices
+    clipped to the response) for each k of `index`."""
+    values = np.empty(2 * (window - gap))
+    out = np.empty(index.size)
+    last = rir.size - 1
+    for p in range(index.size):
+        n = 0
+        for offset in range(gap + 1, window + 1):
+            values[n] = abs(rir[min(max(index[p] - offset, 0), last)])
+            values[n + 1] = abs(rir[min(max(index[p] + offset, 0), last)])
+            n += 2
+        out[p] = np.median(values)
+    return out
 
 
 def angle_sigmas_deg(normals: NDArray[np.float64], offsets: NDArray[np.float64], covariances: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -273,6 +273,41 @@ def fit_pulses(
     return tau, amplitude, cost
 
 
+#: A refit after pulses are added or dropped fits again the pulses starting within this many
+#: samples of them (their supports' neighbours' neighbours), the others taken out of the signal.
+REFIT_REACH = 2 * (2 * HALF_WIDTH + 1)
+
+
+@njit(cache=True)
+def _less_pulses(signal, tau, amplitude, bandwidth):
+    """`signal` less each pulse on its support (the 5 samples around round(tau))."""
+    out = signal.copy()
+    for p in range(tau.size):
+        centre = int(np.rint(tau[p]))
+        for k in range(max(centre - HALF_WIDTH, 0), min(centre + HALF_WIDTH + 1, out.size)):
+            out[k] -= amplitude[p] * sinc_at(k - tau[p], bandwidth)[0]
+    return out
+
+
+def _near(tau: NDArray[np.float64], changed: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which of the sorted `tau` lie within REFIT_REACH samples of one of `changed`."""
+    if changed.size == 0:
+        return np.zeros(tau.size, dtype=bool)
+    changed = np.sort(changed)
+    at = np.clip(np.searchsorted(changed, tau), 1, changed.size) - 1
+    gap = np.minimum(np.abs(tau - changed[at]), np.abs(tau - changed[np.minimum(at + 1, changed.size - 1)]))
+    return gap <= REFIT_REACH
+
+
+def _refit_near(rir, tau, amplitude, cost, touched, bandwidth):
+    """The `touched` pulses of a fit fitted again, on the signal less every other pulse."""
+    others = ~touched
+    background = _less_pulses(rir, tau[others], amplitude[others], float(bandwidth))
+    tau, amplitude, cost = tau.copy(), amplitude.copy(), cost.copy()
+    tau[touched], amplitude[touched], cost[touched] = fit_pulses(background, tau[touched], bandwidth)
+    return tau, amplitude, cost
+
+
 def refit_with(
     rir: NDArray[np.float64],
     tau: NDArray[np.float64],
@@ -281,19 +316,15 @@ def refit_with(
     new_tau: NDArray[np.float64],
     bandwidth: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Add the pulses starting at `new_tau` to a fit: only the new pulses and the fitted ones
-    whose supports may overlap theirs (transitively) are fitted again."""
+    """Add the pulses starting at `new_tau` to a fit: only they and the fitted pulses within
+    REFIT_REACH samples of them are fitted again, the rest taken out of the signal (in a
+    reverberant tail the supports chain from one echo to the next over the whole response)."""
     start = np.concatenate([tau, new_tau])
     order = np.argsort(start)
     start = start[order]
-    is_new = np.concatenate([np.zeros(tau.size, bool), np.ones(new_tau.size, bool)])[order]
-    label = np.concatenate([[0], np.cumsum(np.diff(start) > 2 * HALF_WIDTH + 1)])
-    touched = np.isin(label, label[is_new])
-    all_tau = start.copy()
     all_amplitude = np.concatenate([amplitude, np.zeros(new_tau.size)])[order]
     all_cost = np.concatenate([cost, np.zeros(new_tau.size)])[order]
-    all_tau[touched], all_amplitude[touched], all_cost[touched] = fit_pulses(rir, start[touched], bandwidth)
-    return all_tau, all_amplitude, all_cost
+    return _refit_near(rir, start, all_amplitude, all_cost, _near(start, np.asarray(new_tau, dtype=np.float64)), bandwidth)
 
 
 def refit_without(
@@ -304,14 +335,13 @@ def refit_without(
     keep: NDArray[np.bool_],
     bandwidth: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Drop the pulses not in `keep` (sorted `tau`) from a fit: only the pulses that shared a
-    cluster with a dropped one are fitted again."""
-    label = np.concatenate([[0], np.cumsum(np.diff(tau) > 2 * HALF_WIDTH + 1)])
-    touched = np.isin(label, label[~keep])[keep]
+    """Drop the pulses not in `keep` (sorted `tau`) from a fit: only the pulses within
+    REFIT_REACH samples of a dropped one are fitted again, the rest taken out of the signal."""
+    touched = _near(tau[keep], tau[~keep])
     tau, amplitude, cost = tau[keep], amplitude[keep], cost[keep]
-    if np.any(touched):
-        tau[touched], amplitude[touched], cost[touched] = fit_pulses(rir, tau[touched], bandwidth)
-    return tau, amplitude, cost
+    if not np.any(touched):
+        return tau, amplitude, cost
+    return _refit_near(rir, tau, amplitude, cost, touched, bandwidth)
 
 
 def estimate_bandwidth(rirs: NDArray[np.float64], peak_indices: NDArray[np.int64]) -> float:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from frontend.array import DEFAULT_ARRAY, tetrahedron_microphones
-from frontend.localization import locate, locate_thesis
+from frontend.localization import linear_chi2, locate, locate_thesis
 from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
 
 MICS = DEFAULT_ARRAY.microphones
@@ -41,6 +41,23 @@ def test_least_squares_source_is_exact_and_its_covariance_matches_monte_carlo():
     empirical = np.cov(located.positions.T)
     assert np.linalg.norm(empirical - located.covariances[0]) < 0.1 * np.linalg.norm(located.covariances[0])
     assert np.mean(located.chi2) == pytest.approx(1.0, rel=0.1)  # 4 ranges, 3 unknowns
+
+
+def test_linear_chi2_is_the_located_chi2_to_first_order():
+    # random sources 0.5-9 m away, range noise from a tenth of a sample to a few samples
+    rng = np.random.default_rng(3)
+    directions = rng.standard_normal((3000, 3))
+    points = directions / np.linalg.norm(directions, axis=1, keepdims=True) * rng.uniform(0.5, 9.0, (3000, 1))
+    sigma = rng.uniform(1e-3, 2e-2, (3000, 1)) * np.ones((1, 4))
+    ranges = np.linalg.norm(points[:, None, :] - MICS[None, :, :], axis=2) + sigma * rng.standard_normal((3000, 4))
+    located = locate(ranges, MICS, sigma).chi2
+    linear = linear_chi2(ranges, MICS, sigma)
+    assert np.median(linear / located) == pytest.approx(1.0, abs=0.02)
+    # a gate of 4 x 16 on it keeps every group the located chi-square passes at 16
+    assert np.all(linear[located <= 16.0] <= 64.0)
+    assert np.mean(linear) == pytest.approx(1.0, rel=0.1)  # one degree of freedom
+    with pytest.raises(ValueError):
+        linear_chi2(ranges[:, :3], MICS[:3], sigma[:, :3])
 
 
 def test_any_array_not_only_the_tetrahedron():
