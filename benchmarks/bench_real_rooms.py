@@ -29,7 +29,7 @@ import numpy as np
 
 from scipy.signal import fftconvolve
 
-from frontend import observe_recording, observe_walls
+from frontend import WallObservation, observe_recording, observe_walls
 from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from frontend.mls import mls
@@ -96,9 +96,11 @@ def random_pose(rng: np.random.Generator) -> tuple[np.ndarray, Pose]:
     return room, Pose(*start, rng.uniform(-np.pi, np.pi))
 
 
-def _placed(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
-    body = transducers(pose, DEFAULT_ARRAY)
-    return body.source, body.microphones
+def _hear(world: World, recording: np.ndarray, sequence: np.ndarray) -> list[WallObservation]:
+    """What the ears make of one recording of the world's excitation."""
+    if world.sweep:
+        return observe_walls(deconvolve_sweep(recording, SWEEP, RESPONSE_SAMPLES), DEFAULT_ARRAY.fs, settings=world.frontend)
+    return observe_recording(recording, sequence, settings=world.frontend)
 
 
 def main(poses: int, seed: int, only: str = "") -> None:
@@ -106,9 +108,6 @@ def main(poses: int, seed: int, only: str = "") -> None:
     cases = [random_pose(rng) for _ in range(poses)]
     sequence = mls(15)
     usable = AssociationSettings().min_confidence
-    # the compiled kernels load on the first call: once before anything is timed
-    observe_recording(record(fold_to_period(BUILTIN(cases[0][0]).rirs(*_placed(cases[0][1]), DEFAULT_ARRAY.fs, DEFAULT_ARRAY.c,
-                                                                      sequence.size, rng), sequence.size), sequence), sequence)
     for name, world in WORLDS.items():
         if only and only not in name:
             continue
@@ -130,18 +129,16 @@ def main(poses: int, seed: int, only: str = "") -> None:
             else:
                 played = sequence if world.distortion is None else distorted(sequence, DEFAULT_ARRAY.fs, world.distortion, periodic=True)
                 recording = record(fold_to_period(rirs, sequence.size), played, snr_db=30.0, rng=draw)
-            began = time.perf_counter()
             try:
-                if world.sweep:
-                    responses = deconvolve_sweep(recording, SWEEP, RESPONSE_SAMPLES)
-                    heard = observe_walls(responses, DEFAULT_ARRAY.fs, settings=world.frontend)
-                else:
-                    heard = observe_recording(recording, sequence, settings=world.frontend)
+                if index == 0:  # the compiled kernels load on their first call: once before timing
+                    _hear(world, recording, sequence)
+                began = time.perf_counter()
+                heard = _hear(world, recording, sequence)
+                times.append(1e3 * (time.perf_counter() - began))
                 observations = [o for o in heard if o.first_order_confidence >= usable]
             except AcousticSlamError as exc:  # the frontend refuses a recording it cannot read
                 refused.append(str(exc))
                 observations = []
-            times.append(1e3 * (time.perf_counter() - began))
             truth = ShoeboxRoom(room).planes
             normals = truth[:, :3] @ pose.rotation  # the true walls in the robot frame
             distances = truth[:, :3] @ pose.position + truth[:, 3]

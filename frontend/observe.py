@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
@@ -23,7 +22,7 @@ from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lock
 from frontend.images import explained_as_image, partner_images
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve
-from frontend.peaks import PeakMethod, find_peaks, find_peaks_per_channel
+from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel
 from frontend.pulse import timing_information
 from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.equalizer import equalize
@@ -265,14 +264,14 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
-        sidelobe_refit=settings.sidelobe_refit,
+        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas,
     )):
-        assert peaks.fit_residuals is not None  # the pulse fit always leaves its residuals
+        assert peaks.fit_residuals is not None and peaks.local_floors is not None  # the pulse fit leaves both
         found_delays.append(peaks.delays_samples - latency)
         found_strengths.append(np.abs(peaks.amplitudes) * found_delays[-1])
         # The spread a pulse fit leaves: the noise floor, or the fit's own residual where an
         # unresolved neighbour bends the pulse (3 degrees of freedom left on 5 samples).
-        local = local_floor(h[channel], peaks.delays_samples)
+        local = peaks.local_floors
         # where the room's diffuse tail, not the noise, is the floor around an echo (the local
         # floor well above the noise measured at the end of the response), it is the floor
         diffuse = local > DIFFUSE_FACTOR * peaks.noise_sigma
@@ -318,41 +317,6 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         WallObservation(normals[g], float(offsets[g]), covariances[g], virtual[g], groups.delays_samples[g], float(confidence[g]))
         for g in order
     ]
-
-
-#: The local floor around an echo is measured this many samples either side of it, leaving out
-#: the pulse itself (LOCAL_GAP samples either side).
-LOCAL_WINDOW = 96
-LOCAL_GAP = 4
-#: Neighbouring echoes lift the local floor of a sparse response to 1.4-1.7 noise sigmas (20 dB,
-#: thesis room); above twice the noise it is the room's diffuse tail.
-DIFFUSE_FACTOR = 3.0
-
-
-def local_floor(rir: NDArray[np.float64], delays: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The floor an echo stands on, measured around it: 1.4826 x the median |sample| within
-    LOCAL_WINDOW samples either side, less LOCAL_GAP samples either side of the echo. Where a
-    room reverberates, the diffuse tail around each echo is far above the noise at the end of
-    the response; in a sparse response the median is of empty samples and the floor is zero."""
-    index = np.rint(np.asarray(delays, dtype=np.float64)).astype(np.int64)
-    return 1.4826 * _local_medians(np.ascontiguousarray(rir, dtype=np.float64), index, LOCAL_WINDOW, LOCAL_GAP)
-
-
-@njit(cache=True)
-def _local_medians(rir, index, window, gap):
-    """Median |rir| over k - window .. k - gap - 1 and k + gap + 1 .. k + window (indices
-    clipped to the response) for each k of `index`."""
-    values = np.empty(2 * (window - gap))
-    out = np.empty(index.size)
-    last = rir.size - 1
-    for p in range(index.size):
-        n = 0
-        for offset in range(gap + 1, window + 1):
-            values[n] = abs(rir[min(max(index[p] - offset, 0), last)])
-            values[n + 1] = abs(rir[min(max(index[p] + offset, 0), last)])
-            n += 2
-        out[p] = np.median(values)
-    return out
 
 
 def angle_sigmas_deg(normals: NDArray[np.float64], offsets: NDArray[np.float64], covariances: NDArray[np.float64]) -> NDArray[np.float64]:

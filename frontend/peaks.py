@@ -82,6 +82,8 @@ class Peaks:
         The pulse bandwidth B used by DEFAULT.
     fit_residuals : (P,) array or None
         DEFAULT's residual energy of each pulse fit over its 5 samples (a model-error gauge).
+    local_floors : (P,) array or None
+        DEFAULT's floor around each peak (see `local_floor`).
     """
 
     delays_samples: NDArray[np.float64]
@@ -90,6 +92,7 @@ class Peaks:
     noise_sigma: float
     bandwidth: float | None = None
     fit_residuals: NDArray[np.float64] | None = None
+    local_floors: NDArray[np.float64] | None = None
 
     def __len__(self) -> int:
         return int(self.delays_samples.size)
@@ -255,6 +258,7 @@ def find_peaks_per_channel(
     detection_sigmas: float = NOISE_SIGMAS,
     expected_sigmas: float = EXPECTED_SIGMAS,
     sidelobe_refit: bool = True,
+    diffuse_sigmas: float | None = None,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
 
@@ -265,7 +269,9 @@ def find_peaks_per_channel(
     rare, and one that is not matched in all four channels forms no group). Elsewhere it is
     `detection_sigmas` noise sigmas, unless `threshold` is given. With `sidelobe_refit`, where
     the pulse rings (see `rings`) each is fitted again with its strong neighbours' sidelobes
-    taken out.
+    taken out. With `diffuse_sigmas`, where a pulse's local floor is the room's diffuse tail
+    (see `local_floor`), arrivals hidden beside it are looked for only if it stands that many
+    floors out (a reverberant tail is all bent pulses, and its weak ones are not heard).
     """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):
@@ -297,6 +303,7 @@ def find_peaks_per_channel(
         bandwidth = estimate_bandwidth(h, strongest)
     offsets = np.arange(n_rows) * width
     flat = h.reshape(-1)
+    floors = _LocalFloors(h)
     initial = np.concatenate([offset + _three_point_delays(r, i) for offset, r, i in zip(offsets, h, indices)])
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
     tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
@@ -314,10 +321,18 @@ def find_peaks_per_channel(
     for _ in range(RESIDUAL_ROUNDS if sidelobes < NO_SIDELOBES else 0):
         # only where a fit shows more residual than the noise leaves can an arrival hide
         bent = cost > np.maximum(HIDDEN_SIGMAS**2 * noise_of**2, (HIDDEN_FRACTION * amplitude) ** 2)
+        if diffuse_sigmas is not None:
+            bent[bent] = _stands_out(floors, tau[bent], amplitude[bent], noise_of[bent], offsets, diffuse_sigmas)
         if not np.any(bent):
             break
-        hidden = _hidden_arrivals(signal, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
+        hidden, heights = _hidden_arrivals(signal, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
         near = np.abs(hidden[:, None] - tau[bent][None, :]).min(axis=1, initial=np.inf) <= 2 * HALF_WIDTH + 1
+        if diffuse_sigmas is not None:
+            # nor can one be heard that would not stand out itself: at most its residual's
+            # peak over the pulse's value half a sample off its centre
+            largest = heights / np.sinc(0.5 * bandwidth)
+            noise_at = np.asarray(noises)[np.searchsorted(offsets, np.rint(hidden), side="right") - 1]
+            near[near] = _stands_out(floors, hidden[near], largest[near], noise_at[near], offsets, diffuse_sigmas)
         hidden = hidden[near]
         if hidden.size == 0:
             break
@@ -326,9 +341,36 @@ def find_peaks_per_channel(
         noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     row_of = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     return [
-        Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r])
+        Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r],
+              floors.at(r, tau[row_of == r] - offsets[r]))
         for r in range(n_rows)
     ]
+
+
+class _LocalFloors:
+    """`local_floor` of each row of `rirs`, measured at each sample once, when first asked."""
+
+    def __init__(self, rirs: NDArray[np.float64]) -> None:
+        self._rirs = rirs
+        self._known = np.full(rirs.shape, np.nan)
+
+    def at(self, row: int, delays: NDArray[np.float64]) -> NDArray[np.float64]:
+        index = np.clip(np.rint(delays).astype(np.int64), 0, self._rirs.shape[1] - 1)
+        known = self._known[row]
+        missing = np.unique(index[np.isnan(known[index])])
+        if missing.size:
+            known[missing] = local_floor(self._rirs[row], missing.astype(np.float64))
+        return known[index]
+
+
+def _stands_out(floors, tau, amplitude, noise, offsets, diffuse_sigmas):
+    """Which pulses (flat delays `tau`) stand `diffuse_sigmas` out of their local floor where
+    that floor is the diffuse tail (DIFFUSE_FACTOR times the `noise`); elsewhere all do."""
+    row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
+    floor = np.zeros(tau.size)
+    for r in np.unique(row):
+        floor[row == r] = floors.at(int(r), tau[row == r] - offsets[r])
+    return (floor <= DIFFUSE_FACTOR * noise) | (np.abs(amplitude) > diffuse_sigmas * floor)
 
 
 def rings(rirs: NDArray[np.float64], peaks: NDArray[np.int64], bandwidth: float) -> bool:
@@ -392,9 +434,12 @@ def _with_expected(row, index, times, low, start, end, sidelobes):
 def _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, start, end):
     """Starting points for arrivals the first fit missed: local maxima of the residual (the
     RIR less every fitted pulse) in the search range, above the threshold, more than a sample
-    from every fitted pulse, timed by the three-point vertex of the residual."""
+    from every fitted pulse, timed by the three-point vertex of the residual; and the
+    residual's value there."""
+    order = np.argsort(tau)
     return _hidden_arrivals_kernel(
-        flat, tau, amplitude, float(bandwidth), np.asarray(levels, dtype=np.float64), offsets.astype(np.int64), width, start, end
+        flat, tau[order], amplitude[order], float(bandwidth), np.asarray(levels, dtype=np.float64), offsets.astype(np.int64),
+        width, start, end,
     )
 
 
@@ -402,7 +447,7 @@ def _hidden_arrivals(flat, tau, amplitude, bandwidth, levels, offsets, width, st
 def _hidden_arrivals_kernel(flat, tau, amplitude, bandwidth, levels, offsets, width, start, end):
     lo, hi = max(start - HALF_WIDTH - 1, 0), min(end + HALF_WIDTH + 1, width)
     span = hi - lo
-    found = []
+    found, heights = [], []
     residual = np.empty(span)
     for r in range(offsets.size):
         base = offsets[r] + lo
@@ -421,10 +466,44 @@ def _hidden_arrivals_kernel(flat, tau, amplitude, bandwidth, levels, offsets, wi
             value = residual[k]
             if not (value > levels[r] and value > residual[k - 1] and value >= residual[k + 1]):
                 continue
-            near_known = False
-            for p in range(tau.size):
-                near_known = near_known or abs(k - (tau[p] - base)) <= 1.0
-            if near_known:
+            after = np.searchsorted(tau, base + k)  # tau sorted: the fitted pulses either side
+            if (after < tau.size and tau[after] - (base + k) <= 1.0) or (after > 0 and base + k - tau[after - 1] <= 1.0):
                 continue
             found.append(base + k + _vertex_offset(residual[k - 1], value, residual[k + 1]))
-    return np.array(found, dtype=np.float64)
+            heights.append(value)
+    return np.array(found, dtype=np.float64), np.array(heights, dtype=np.float64)
+
+
+#: The local floor around an echo is measured this many samples either side of it, leaving out
+#: the pulse itself (LOCAL_GAP samples either side).
+LOCAL_WINDOW = 96
+LOCAL_GAP = 4
+#: Neighbouring echoes lift the local floor of a sparse response to 1.4-1.7 noise sigmas (20 dB,
+#: thesis room); above three times the noise it is the room's diffuse tail.
+DIFFUSE_FACTOR = 3.0
+
+
+def local_floor(rir: NDArray[np.float64], delays: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The floor an echo stands on, measured around it: 1.4826 x the median |sample| within
+    LOCAL_WINDOW samples either side, less LOCAL_GAP samples either side of the echo. Where a
+    room reverberates, the diffuse tail around each echo is far above the noise at the end of
+    the response; in a sparse response the median is of empty samples and the floor is zero."""
+    index = np.rint(np.asarray(delays, dtype=np.float64)).astype(np.int64)
+    return 1.4826 * _local_medians(np.ascontiguousarray(rir, dtype=np.float64), index, LOCAL_WINDOW, LOCAL_GAP)
+
+
+@njit(cache=True)
+def _local_medians(rir, index, window, gap):
+    """Median |rir| over k - window .. k - gap - 1 and k + gap + 1 .. k + window (indices
+    clipped to the response) for each k of `index`."""
+    values = np.empty(2 * (window - gap))
+    out = np.empty(index.size)
+    last = rir.size - 1
+    for p in range(index.size):
+        n = 0
+        for offset in range(gap + 1, window + 1):
+            values[n] = abs(rir[min(max(index[p] - offset, 0), last)])
+            values[n + 1] = abs(rir[min(max(index[p] + offset, 0), last)])
+            n += 2
+        out[p] = np.median(values)
+    return out

@@ -21,7 +21,7 @@ GAUSS_NEWTON_ITERATIONS = 3
 CLUSTER_ITERATIONS = 5
 MAX_STEP_SAMPLES = 0.3
 #: Most pulses fitted jointly in one piece.
-MAX_CLUSTER_PULSES = 8
+MAX_CLUSTER_PULSES = 4
 #: Starts this far from an integer may belong to the neighbouring support.
 AMBIGUOUS_FRACTION = 0.3
 

@@ -311,7 +311,7 @@ def test_the_thesis_wall_point_covariance_by_monte_carlo():
 def test_the_local_floor_is_the_diffuse_tail_around_an_echo_and_nothing_in_a_sparse_response():
     """A synthetic response: white noise of sigma 1e-3, and from sample 1000 a decaying
     diffuse tail 30 times louder; echoes sit in both parts."""
-    from frontend.observe import local_floor
+    from frontend.peaks import local_floor
 
     rng = np.random.default_rng(2)
     k = np.arange(4000)
