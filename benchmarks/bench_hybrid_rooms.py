@@ -75,9 +75,12 @@ def main(rooms: int, seed: int, kind: str, band: tuple[float, float] | None) -> 
         graph, planner = report["backends"]["factor_graph"], report["planner"]
         planes = (len(scenario.room_polygon) if scenario.room_polygon else 4) + 2
         rows.append((planes, graph, planner))
-        offset = graph["wall_offset_rmse_m"]
+        offset, aligned = graph["wall_offset_rmse_m"], graph["aligned"]
+        shape = "-" if aligned is None or aligned["wall_offset_rmse_m"] is None else \
+            f"{aligned['wall_offset_rmse_m']:.4f} m once aligned, turned {aligned['rotation_deg']:+.3f} deg"
         print(f"{index:3d} {planes - 2} walls, height {room_height(scenario):.2f} m: planes found {graph['walls_found']} of {planes}, "
-              f"false {graph['false_walls']}, offset RMS {'-' if offset is None else f'{offset:.4f}'} m, "
+              f"false {graph['false_walls']}, offset RMS {'-' if offset is None else f'{offset:.4f}'} m "
+              f"({shape}), "
               f"ATE {graph['ate_rmse_m']:.4f} m, collisions {planner['collisions']}, clearance "
               f"{planner['min_clearance_m']:.2f} m, coverage {planner['perimeter_coverage']:.2f}", flush=True)
     print(f"every plane found in {sum(g['walls_found'] == p for p, g, _ in rows)} of {rooms} rooms; "

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -83,6 +83,33 @@ def fit_planes_to_points(points: NDArray[np.float64], true: NDArray[np.float64])
     return np.array(planes).reshape(-1, 4)
 
 
+def planar_alignment(estimated_xy: NDArray[np.float64], true_xy: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]] | None:
+    """The rotation (rad, about the vertical) and translation (m) that best map the estimated
+    positions (K, 2) onto the true ones in least squares (Kabsch / Umeyama without scale, as
+    evo's aligned APE); None where the positions do not fix a rotation (fewer than two apart)."""
+    a, b = np.asarray(estimated_xy, dtype=np.float64), np.asarray(true_xy, dtype=np.float64)
+    centred_a, centred_b = a - a.mean(axis=0), b - b.mean(axis=0)
+    if a.shape[0] < 2 or np.max(np.linalg.norm(centred_a, axis=1)) < 1e-6:
+        return None
+    cross = centred_a.T @ centred_b  # sum of a_i b_i^T
+    angle = float(np.arctan2(cross[0, 1] - cross[1, 0], cross[0, 0] + cross[1, 1]))
+    rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    return angle, b.mean(axis=0) - rotation @ a.mean(axis=0)
+
+
+@dataclass(frozen=True)
+class AlignedScores:
+    """A backend's scores once its whole estimate (trajectory and map) is moved by the planar
+    rigid transform that best aligns its trajectory to the truth: what the map's shape is worth
+    apart from how well the start anchored its position and heading."""
+
+    rotation_deg: float
+    translation_m: list[float]
+    ate_rmse_m: float
+    wall_offset_rmse_m: float | None
+    wall_angle_rmse_deg: float | None
+
+
 @dataclass(frozen=True)
 class BackendScores:
     """A backend's map and trajectory against the truth (DESIGN.md's report keys); None
@@ -96,6 +123,7 @@ class BackendScores:
     walls_found: int | None  # None: no true room to match against
     false_walls: int | None
     walls: list[WallScore]
+    aligned: AlignedScores | None = None  # None: no truth, or a trajectory that fixes no rotation
 
 
 def score_backend(
@@ -106,7 +134,42 @@ def score_backend(
     estimates (K, 4), its planes (rows nx, ny, nz, d; none for dead reckoning, whose planes
     are fitted to its points), against the true poses (K, 4) and room (None: no room known,
     so only the trajectory is scored). A map point's error is its distance to the nearest
-    true surface (`room.surface_distances`)."""
+    true surface (`room.surface_distances`). `aligned` scores the same after the planar rigid
+    transform that best aligns the trajectory to the truth (see `planar_alignment`)."""
+    scores = _scores(pose_index, wall_points, poses, planes, truth, room)
+    alignment = None if truth is None or room is None else planar_alignment(poses[:, :2], truth[:, :2])
+    if alignment is None:
+        return scores
+    angle, shift = alignment
+    moved = _scores(pose_index, wall_points, _moved_poses(poses, angle, shift), _moved_planes(planes, angle, shift), truth, room)
+    assert moved.ate_rmse_m is not None
+    return replace(scores, aligned=AlignedScores(float(np.degrees(angle)), shift.tolist(), moved.ate_rmse_m,
+                                                  moved.wall_offset_rmse_m, moved.wall_angle_rmse_deg))
+
+
+def _moved_poses(poses: NDArray[np.float64], angle: float, shift: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Poses (K, 4) turned by `angle` about the world's vertical axis, then shifted."""
+    c, s = np.cos(angle), np.sin(angle)
+    moved = poses.copy()
+    moved[:, 0] = c * poses[:, 0] - s * poses[:, 1] + shift[0]
+    moved[:, 1] = s * poses[:, 0] + c * poses[:, 1] + shift[1]
+    moved[:, 3] = poses[:, 3] + angle
+    return moved
+
+
+def _moved_planes(planes: NDArray[np.float64], angle: float, shift: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Planes (rows nx, ny, nz, d) under the same motion: n' = R n, d' = d - n' . t."""
+    if planes.shape[0] == 0:
+        return planes
+    c, s = np.cos(angle), np.sin(angle)
+    normals = np.stack([c * planes[:, 0] - s * planes[:, 1], s * planes[:, 0] + c * planes[:, 1], planes[:, 2]], axis=1)
+    return np.column_stack([normals, planes[:, 3] - normals[:, :2] @ shift])
+
+
+def _scores(
+    pose_index: NDArray[np.int64], wall_points: NDArray[np.float64], poses: NDArray[np.float64],
+    planes: NDArray[np.float64], truth: NDArray[np.float64] | None, room: Room | None,
+) -> BackendScores:
     points = place_points(pose_index, wall_points, poses)
     ate = None if truth is None else float(np.sqrt(np.mean(np.sum((poses[:, :3] - truth[:, :3]) ** 2, axis=1))))
     if room is None:

@@ -10,6 +10,7 @@ import pytest
 from evaluation.cli import main
 from sim import ShoeboxRoom
 from evaluation.explore import explore, run_exploration
+from evaluation.scoring import score_backend
 from evaluation.settings import Scenario, Settings
 
 BACKEND_KEYS = {"map_rms_m", "reflector_points", "ate_rmse_m", "wall_offset_rmse_m", "wall_angle_rmse_deg",
@@ -110,6 +111,47 @@ def test_ate_agrees_with_evo_on_the_written_tum_files(small_run, backend):
     ape.process_data((truth, estimate))
     assert report["backends"][backend]["ate_rmse_m"] > 0.0
     assert ape.get_statistic(metrics.StatisticsType.rmse) == pytest.approx(report["backends"][backend]["ate_rmse_m"], rel=1e-6)
+
+
+@pytest.mark.parametrize("backend", ["factor_graph", "ekf", "dead_reckoning"])
+def test_aligned_ate_agrees_with_evos_aligned_ape(small_run, backend):
+    """The report's aligned ATE is evo's translation APE after its Umeyama alignment (without
+    scale) of the estimate onto the truth."""
+    from evo.core import metrics
+    from evo.tools import file_interface
+
+    out, report = small_run
+    truth = file_interface.read_tum_trajectory_file(str(out / "trajectory_truth.tum"))
+    estimate = file_interface.read_tum_trajectory_file(str(out / f"trajectory_{backend}.tum"))
+    estimate.align(truth, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((truth, estimate))
+    aligned = report["backends"][backend]["aligned"]
+    assert aligned["ate_rmse_m"] <= report["backends"][backend]["ate_rmse_m"]
+    assert ape.get_statistic(metrics.StatisticsType.rmse) == pytest.approx(aligned["ate_rmse_m"], rel=1e-6)
+
+
+def test_aligned_scores_take_out_a_turn_of_the_whole_estimate_about_the_start():
+    """A map and trajectory exact but for a turn of 0.1 deg about the start and a 5 mm shift
+    (the start's heading and position fixed no better): its walls are millimetres out as
+    estimated, and exact once aligned."""
+    room = ShoeboxRoom([7.0, 5.0, 3.0])
+    truth = np.column_stack([np.linspace(1.5, 5.5, 30), np.full(30, 1.2), np.full(30, 1.0), np.zeros(30)])
+    angle, shift = np.radians(0.1), np.array([0.005, -0.003])
+    turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    estimated = truth.copy()
+    estimated[:, :2] = (truth[:, :2] - truth[0, :2]) @ turn.T + truth[0, :2] + shift
+    estimated[:, 3] += angle
+    planes = room.planes.copy()
+    planes[:, :2] = planes[:, :2] @ turn.T
+    centre = truth[0, :2] + shift  # where the start went: the planes turn about it too
+    planes[:, 3] = room.planes[:, 3] + room.planes[:, :2] @ truth[0, :2] - planes[:, :2] @ centre
+    scores = score_backend(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), estimated, planes, truth, room)
+    assert scores.wall_offset_rmse_m > 0.004
+    assert scores.aligned is not None
+    assert scores.aligned.rotation_deg == pytest.approx(-0.1, abs=1e-9)
+    assert scores.aligned.wall_offset_rmse_m < 1e-9 and scores.aligned.ate_rmse_m < 1e-9
+    assert scores.aligned.wall_angle_rmse_deg < 1e-6
 
 
 def test_a_seed_reproduces_a_run_bit_for_bit(tmp_path):
