@@ -151,14 +151,25 @@ def local_maxima(
     index = np.flatnonzero(is_peak) + lo
     if index.size < 2 or sidelobe_level < NO_SIDELOBES:
         return index
-    values = rir[index]
-    # a sinc's sidelobes fall as 1 / distance: the measured level (at 3 samples and beyond)
-    # scaled that way, with a margin of 2 for sidelobes of several peaks adding up
-    distance = np.abs(index[:, None] - index[None, :]).astype(np.float64)
-    envelope = np.where(distance <= SIDELOBE_SAMPLES, sidelobe_level * 3.0 / np.maximum(distance, 2.0), 0.0)
-    np.fill_diagonal(envelope, 0.0)
-    dominated = np.any(2.0 * envelope * values[None, :] > values[:, None], axis=1)
-    return index[~dominated]
+    return index[~_in_sidelobes(rir[index].astype(np.float64), index, float(sidelobe_level))]
+
+
+@njit(cache=True)
+def _in_sidelobes(values, index, sidelobe_level):
+    """Which of the sorted peaks lie under twice the sidelobe envelope of another within
+    SIDELOBE_SAMPLES: a sinc's sidelobes fall as 1 / distance, so the measured level (at 3
+    samples and beyond) is scaled that way, with a margin of 2 for several peaks' adding up."""
+    n = index.size
+    dominated = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        for k in range(i + 1, n):  # pairs in both directions, nearest first
+            distance = index[k] - index[i]
+            if distance > SIDELOBE_SAMPLES:
+                break
+            envelope = 2.0 * sidelobe_level * 3.0 / max(distance, 2.0)
+            dominated[i] = dominated[i] or envelope * values[k] > values[i]
+            dominated[k] = dominated[k] or envelope * values[i] > values[k]
+    return dominated
 
 
 def sidelobe_level(rir: NDArray[np.float64], peak: int) -> float:
