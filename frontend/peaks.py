@@ -339,8 +339,9 @@ def find_peaks_per_channel(
         hidden, heights = _hidden_arrivals(signal, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
         near = np.abs(hidden[:, None] - tau[bent][None, :]).min(axis=1, initial=np.inf) <= 2 * HALF_WIDTH + 1
         if diffuse_sigmas is not None:
-            # nor can one be heard that would not stand out itself: at most its residual's
-            # peak over the pulse's value half a sample off its centre
+            # nor is a candidate looked at that would not stand out itself, its residual's
+            # peak taken for a pulse half a sample off (a bent fit may have taken some of it:
+            # the walls heard in reverberant rooms stay the same, tests/frontend/test_peaks.py)
             largest = heights / np.sinc(0.5 * bandwidth)
             noise_at = np.asarray(noises)[np.searchsorted(offsets, np.rint(hidden), side="right") - 1]
             near[near] = _stands_out(floors, hidden[near], largest[near], noise_at[near], offsets, diffuse_sigmas)

@@ -145,3 +145,44 @@ def test_a_pulse_rings_where_its_sidelobes_are_the_sincs_and_not_where_noise_alo
         noisy = lambda h: h + noise * rng.standard_normal(h.shape)  # noqa: E731
         assert not rings(noisy(peterson), strongest(peterson), PETERSON_BANDWIDTH)
         assert rings(noisy(sinc), strongest(sinc), 0.5)
+
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_looking_for_hidden_arrivals_only_beside_echoes_that_stand_out_hears_the_same_walls(seed, monkeypatch):
+    """A reverberant response (built-in engine, image order 6, reflection 0.9, random room and
+    pose): searching the fit's residual only beside pulses that stand `diffuse_sigmas` out of a
+    diffuse floor fits fewer pulses than searching beside every bent one, and hears the same
+    walls to a micrometre."""
+    import frontend.observe
+    from frontend import observe_walls
+    from frontend.array import DEFAULT_ARRAY
+    from sim import Pose, ShoeboxRoom, transducers
+    from sim.engines import BuiltinEngine
+
+    rng = np.random.default_rng(seed)
+    room = rng.uniform([4.0, 4.0, 2.6], [9.0, 9.0, 3.5])
+    body = transducers(Pose(*rng.uniform(1.0, room - 1.0), rng.uniform(-np.pi, np.pi)))
+    rirs = BuiltinEngine(ShoeboxRoom(room, 0.9), 6).rirs(body.source, body.microphones, DEFAULT_ARRAY.fs, DEFAULT_ARRAY.c,
+                                                         8192, rng)
+    rirs = rirs + rng.normal(0.0, 1e-4 * np.abs(rirs).max(), rirs.shape)  # about what MLS-15 leaves at 30 dB
+    fitted = {}
+
+    def counting(search_everywhere):
+        def find(*args, **kwargs):
+            if search_everywhere:
+                kwargs["diffuse_sigmas"] = None
+            peaks = find_peaks_per_channel(*args, **kwargs)
+            fitted[search_everywhere] = sum(len(p) for p in peaks)
+            return peaks
+        return find
+
+    from frontend.peaks import find_peaks_per_channel
+    heard = {}
+    for search_everywhere in (False, True):
+        monkeypatch.setattr(frontend.observe, "find_peaks_per_channel", counting(search_everywhere))
+        heard[search_everywhere] = [(o.offset_m, *o.normal) for o in observe_walls(rirs, DEFAULT_ARRAY.fs)
+                                    if o.first_order_confidence >= 0.5]
+    assert fitted[False] < fitted[True]
+    assert len(heard[False]) >= 4
+    np.testing.assert_allclose(heard[False], heard[True], atol=1e-6)
