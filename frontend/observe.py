@@ -33,6 +33,8 @@ from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall
 #: How much of an RIR `observe_walls` needs at 44.1 kHz (186 ms): every path up to the default
 #: maximum (20 m, 2572 samples) and a tail past it whose last quarter gives the noise floor.
 RESPONSE_SAMPLES = 8192
+#: The settings a call without any uses (frozen, so one instance serves every call).
+DEFAULT_SETTINGS = FrontendSettings()
 #: A pulse fit whose residual energy exceeds misfit_sigmas^2 noise variances (a setting), and
 #: (amplitude x the larger of MISFIT_FRACTION and MISFIT_FACTOR times the direct sound's own
 #: misfit)^2, was bent by an arrival it did not resolve.
@@ -132,7 +134,7 @@ def observe_walls(
     list of WallObservation
         Nearest first.
     """
-    settings = settings or FrontendSettings()
+    settings = settings or DEFAULT_SETTINGS
     if method is not None:
         try:
             settings = replace(settings, method=FrontendMethod(method))
@@ -206,7 +208,7 @@ def observe_recording(
     list of WallObservation
         Nearest first.
     """
-    settings = settings or FrontendSettings()
+    settings = settings or DEFAULT_SETTINGS
     rirs = impulse_responses(recording, excitation)
     expected = expected_planes if settings.method is FrontendMethod.DEFAULT else None
     return observe_walls(rirs, array.fs, array=array, c=array.c, settings=settings, expected_planes=expected)

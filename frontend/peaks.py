@@ -368,11 +368,7 @@ class _LocalFloors:
 
     def at(self, row: int, delays: NDArray[np.float64]) -> NDArray[np.float64]:
         index = np.clip(np.rint(delays).astype(np.int64), 0, self._rirs.shape[1] - 1)
-        known = self._known[row]
-        missing = np.unique(index[np.isnan(known[index])])
-        if missing.size:
-            known[missing] = local_floor(self._rirs[row], missing.astype(np.float64))
-        return known[index]
+        return _known_medians(self._rirs[row], self._known[row], index, LOCAL_WINDOW, LOCAL_GAP)
 
 
 def _stands_out(floors, tau, amplitude, noise, offsets, diffuse_sigmas):
@@ -510,12 +506,31 @@ def _local_medians(rir, index, window, gap):
     clipped to the response) for each k of `index`."""
     values = np.empty(2 * (window - gap))
     out = np.empty(index.size)
-    last = rir.size - 1
     for p in range(index.size):
-        n = 0
-        for offset in range(gap + 1, window + 1):
-            values[n] = abs(rir[min(max(index[p] - offset, 0), last)])
-            values[n + 1] = abs(rir[min(max(index[p] + offset, 0), last)])
-            n += 2
-        out[p] = np.median(values)
+        out[p] = _local_median(rir, index[p], window, gap, values)
     return out
+
+
+@njit(cache=True)
+def _known_medians(rir, known, index, window, gap):
+    """`_local_medians` times 1.4826 at each k of `index`, read from `known` where it holds
+    them (not NaN), measured and kept there where not."""
+    values = np.empty(2 * (window - gap))
+    out = np.empty(index.size)
+    for p in range(index.size):
+        if np.isnan(known[index[p]]):
+            known[index[p]] = 1.4826 * _local_median(rir, index[p], window, gap, values)
+        out[p] = known[index[p]]
+    return out
+
+
+@njit(cache=True)
+def _local_median(rir, k, window, gap, values):
+    """Median |rir| around sample k (see `_local_medians`), `values` the scratch space."""
+    last = rir.size - 1
+    n = 0
+    for offset in range(gap + 1, window + 1):
+        values[n] = abs(rir[min(max(k - offset, 0), last)])
+        values[n + 1] = abs(rir[min(max(k + offset, 0), last)])
+        n += 2
+    return np.median(values)
