@@ -129,23 +129,20 @@ def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | 
         return np.fft.irfft(np.fft.rfft(y, axis=-1) * _inverse_filter(s.tobytes()), n=s.size, axis=-1)
     # z[k] = sum_n y[n] s[(n - k) mod N] for k < K is sum_n y[n] e[n + K - 1 - k] with e the
     # sequence extended K - 1 samples back periodically; no wrap-around at FFT length >= N + K - 1.
-    # That correlation c = irfft(conj(Y) E) is taken as c[m] = d[-m mod L], d = irfft(Y conj(E)).
-    length, extended_conjugate = _extended_filter(s.tobytes(), rir_samples)
-    spectrum = scipy.fft.rfft(y, n=length, axis=-1)
-    spectrum *= extended_conjugate
-    d = scipy.fft.irfft(spectrum, n=length, axis=-1, overwrite_x=True)
-    z = d[:, (np.arange(rir_samples) - (rir_samples - 1)) % length]
+    length, extended_spectrum = _extended_filter(s.tobytes(), rir_samples)
+    correlation = np.fft.irfft(np.conj(np.fft.rfft(y, n=length, axis=-1)) * extended_spectrum, n=length, axis=-1)
+    z = correlation[:, rir_samples - 1 :: -1]
     total = y.sum(axis=-1, keepdims=True) * s.sum()  # sum of z over all N lags
     return (z + total) / (s.size + 1)
 
 
 @functools.lru_cache(maxsize=8)
 def _extended_filter(sequence_bytes: bytes, rir_samples: int) -> tuple[int, NDArray[np.complex128]]:
-    """FFT length and conjugate spectrum of the sequence extended `rir_samples - 1` samples back."""
+    """FFT length and spectrum of the sequence extended `rir_samples - 1` samples back."""
     s = np.frombuffer(sequence_bytes, dtype=np.float64)
     extended = np.concatenate([s[s.size - (rir_samples - 1) :], s]) if rir_samples > 1 else s
     length = scipy.fft.next_fast_len(s.size + rir_samples - 1, real=True)
-    spectrum = np.conj(scipy.fft.rfft(extended, n=length))
+    spectrum = np.fft.rfft(extended, n=length)
     spectrum.setflags(write=False)
     return length, spectrum
 
