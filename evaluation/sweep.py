@@ -39,6 +39,7 @@ SIDES_M = (3.0, 15.0)
 HEIGHTS_M = (2.5, 10.0)
 WALL_MARGIN_M = 1.0
 METRICS = ("map_rms_m", "ate_rmse_m", "wall_offset_rmse_m", "wall_angle_rmse_deg", "walls_found", "false_walls")
+ALIGNED_METRICS = ("ate_rmse_m", "wall_offset_rmse_m", "wall_angle_rmse_deg")
 PLANNER_METRICS = ("min_clearance_m", "collisions", "perimeter_coverage")
 
 
@@ -274,6 +275,9 @@ def summarise(results: Path) -> dict[str, Any]:
             for metric in METRICS:
                 if scores.get(metric) is not None:
                     groups.setdefault(label, {}).setdefault(f"{backend}.{metric}", []).append(float(scores[metric]))
+            for metric in ALIGNED_METRICS:  # the same once the trajectory is aligned to the truth
+                if (scores.get("aligned") or {}).get(metric) is not None:
+                    groups.setdefault(label, {}).setdefault(f"{backend}.aligned.{metric}", []).append(float(scores["aligned"][metric]))
         for metric in PLANNER_METRICS:
             if report["planner"].get(metric) is not None:
                 groups.setdefault(label, {}).setdefault(f"planner.{metric}", []).append(float(report["planner"][metric]))

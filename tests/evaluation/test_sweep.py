@@ -48,6 +48,7 @@ def test_a_sweep_writes_a_line_per_task_and_a_summary(local_run):
     assert len(summary["grid_points"]) == 2
     point = next(iter(summary["grid_points"].values()))
     assert {"median", "p90", "n"} <= set(point["factor_graph.map_rms_m"]) and point["factor_graph.map_rms_m"]["n"] == 2
+    assert point["factor_graph.aligned.ate_rmse_m"]["median"] <= point["factor_graph.ate_rmse_m"]["median"] + 1e-12
     from matplotlib.image import imread
 
     assert imread(local_run / "summary.png").std() > 0
