@@ -5,7 +5,8 @@ tracing, energy absorption 0.2, scattering 0.1, air absorption), broadband and t
 
 Per world: the share of walls within 4 m heard as usable observations (first-order confidence
 at least the association's 0.5, within 5 degrees and 0.1 m of the wall), their offset and angle
-RMS, usable observations matching no wall per pose, and the frontend's time per pose.
+RMS, usable observations matching no wall per pose, and the frontend's time per pose (median
+and p95, deconvolution included, each world's first pose heard once before timing).
 
 Then the transducers and the air: a system latency (looked for in the direct sound, and not),
 microphones off their nominal places, air faster than the robot assumes (c assumed, and c
