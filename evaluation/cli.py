@@ -288,11 +288,13 @@ def _count(value: int | None) -> str:
 
 
 def _table(report: dict) -> str:
-    rows = [("backend", "map RMS m", "ATE m", "wall offset m", "wall angle deg", "walls found", "false walls", "offset aligned m")]
+    rows = [("backend", "map RMS m", "ATE m", "wall offset m", "wall angle deg", "walls found", "false walls",
+             "offset aligned m")]
     for name, scores in report["backends"].items():
         aligned = (scores.get("aligned") or {}).get("wall_offset_rmse_m")
         rows.append((name, _fmt(scores["map_rms_m"]), _fmt(scores["ate_rmse_m"]), _fmt(scores["wall_offset_rmse_m"]),
-                     _fmt(scores["wall_angle_rmse_deg"], 3), _count(scores["walls_found"]), _count(scores["false_walls"]), _fmt(aligned)))
+                     _fmt(scores["wall_angle_rmse_deg"], 3), _count(scores["walls_found"]), _count(scores["false_walls"]),
+                     _fmt(aligned)))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)) for row in rows]
     planner = report["planner"]

@@ -25,10 +25,16 @@ def place_points(pose_index: NDArray[np.int64], wall_points: NDArray[np.float64]
     if index.size == 0:
         return np.zeros((0, 3))
     local = np.asarray(wall_points, dtype=np.float64).reshape(-1, 3)
-    heading = poses[index, 3]
-    c, s = np.cos(heading), np.sin(heading)
-    world = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], axis=1)
+    world = np.stack([*_turned(local[:, 0], local[:, 1], poses[index, 3]), local[:, 2]], axis=1)
     return world + poses[index, :3]
+
+
+def _turned(
+    x: NDArray[np.float64], y: NDArray[np.float64], angle: NDArray[np.float64] | float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(x, y) turned by `angle` (rad) about the vertical."""
+    c, s = np.cos(angle), np.sin(angle)
+    return c * x - s * y, s * x + c * y
 
 
 def distance_to_nearest_plane(points: NDArray[np.float64], planes: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -149,10 +155,9 @@ def score_backend(
 
 def _moved_poses(poses: NDArray[np.float64], angle: float, shift: NDArray[np.float64]) -> NDArray[np.float64]:
     """Poses (K, 4) turned by `angle` about the world's vertical axis, then shifted."""
-    c, s = np.cos(angle), np.sin(angle)
     moved = poses.copy()
-    moved[:, 0] = c * poses[:, 0] - s * poses[:, 1] + shift[0]
-    moved[:, 1] = s * poses[:, 0] + c * poses[:, 1] + shift[1]
+    moved[:, 0], moved[:, 1] = _turned(poses[:, 0], poses[:, 1], angle)
+    moved[:, :2] += shift
     moved[:, 3] = poses[:, 3] + angle
     return moved
 
@@ -161,8 +166,7 @@ def _moved_planes(planes: NDArray[np.float64], angle: float, shift: NDArray[np.f
     """Planes (rows nx, ny, nz, d) under the same motion: n' = R n, d' = d - n' . t."""
     if planes.shape[0] == 0:
         return planes
-    c, s = np.cos(angle), np.sin(angle)
-    normals = np.stack([c * planes[:, 0] - s * planes[:, 1], s * planes[:, 0] + c * planes[:, 1], planes[:, 2]], axis=1)
+    normals = np.stack([*_turned(planes[:, 0], planes[:, 1], angle), planes[:, 2]], axis=1)
     return np.column_stack([normals, planes[:, 3] - normals[:, :2] @ shift])
 
 

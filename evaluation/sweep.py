@@ -275,9 +275,10 @@ def summarise(results: Path) -> dict[str, Any]:
             for metric in METRICS:
                 if scores.get(metric) is not None:
                     groups.setdefault(label, {}).setdefault(f"{backend}.{metric}", []).append(float(scores[metric]))
-            for metric in ALIGNED_METRICS:  # the same once the trajectory is aligned to the truth
-                if (scores.get("aligned") or {}).get(metric) is not None:
-                    groups.setdefault(label, {}).setdefault(f"{backend}.aligned.{metric}", []).append(float(scores["aligned"][metric]))
+            aligned = scores.get("aligned") or {}  # the same once the trajectory is aligned to the truth
+            for metric in ALIGNED_METRICS:
+                if aligned.get(metric) is not None:
+                    groups.setdefault(label, {}).setdefault(f"{backend}.aligned.{metric}", []).append(float(aligned[metric]))
         for metric in PLANNER_METRICS:
             if report["planner"].get(metric) is not None:
                 groups.setdefault(label, {}).setdefault(f"planner.{metric}", []).append(float(report["planner"][metric]))
