@@ -22,7 +22,7 @@ from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lock
 from frontend.images import explained_as_image, partner_images
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve
-from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel
+from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, stands_out
 from frontend.pulse import timing_information
 from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.equalizer import equalize
@@ -281,8 +281,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         # there an echo must stand out of the floor around it by `diffuse_sigmas` (peaks of the
         # tail itself pass a threshold set by the noise at the end); the tail is no white noise,
         # and the grouping's tests across four channels keep out what chance lifts that far
-        standing = np.abs(peaks.amplitudes) / np.maximum(local, 1e-300)
-        kept = ~diffuse | (standing > settings.diffuse_sigmas)
+        kept = stands_out(peaks.amplitudes, local, peaks.noise_sigma, settings.diffuse_sigmas)
         floor, residuals, amplitude = floor[kept], peaks.fit_residuals[kept], peaks.amplitudes[kept]
         noise = np.maximum(floor, np.sqrt(residuals / 3.0))
         spread = noise / np.maximum(np.abs(amplitude), 1e-300) / np.sqrt(information)

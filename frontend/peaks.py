@@ -371,14 +371,21 @@ class _LocalFloors:
         return _known_medians(self._rirs[row], self._known[row], index, LOCAL_WINDOW, LOCAL_GAP)
 
 
+def stands_out(amplitudes: ArrayLike, floors: ArrayLike, noise: ArrayLike, diffuse_sigmas: float) -> NDArray[np.bool_]:
+    """Which peaks can be heard over the floor they stand on: where that local floor is the
+    room's diffuse tail (above DIFFUSE_FACTOR times the `noise`), those whose amplitude is
+    `diffuse_sigmas` floors or more; elsewhere all (the noise's threshold picked them)."""
+    floors = np.asarray(floors, dtype=np.float64)
+    return (floors <= DIFFUSE_FACTOR * np.asarray(noise)) | (np.abs(amplitudes) > diffuse_sigmas * floors)
+
+
 def _stands_out(floors, tau, amplitude, noise, offsets, diffuse_sigmas):
-    """Which pulses (flat delays `tau`) stand `diffuse_sigmas` out of their local floor where
-    that floor is the diffuse tail (DIFFUSE_FACTOR times the `noise`); elsewhere all do."""
+    """`stands_out` for pulses at flat delays `tau`, their floors read from `floors`."""
     row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     floor = np.zeros(tau.size)
     for r in np.unique(row):
         floor[row == r] = floors.at(int(r), tau[row == r] - offsets[r])
-    return (floor <= DIFFUSE_FACTOR * noise) | (np.abs(amplitude) > diffuse_sigmas * floor)
+    return stands_out(amplitude, floor, noise, diffuse_sigmas)
 
 
 def rings(rirs: NDArray[np.float64], peaks: NDArray[np.int64], bandwidth: float) -> bool:
