@@ -20,12 +20,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from frontend.localization import Located, linear_chi2, locate
+from frontend.localization import Located, linear_inconsistency, locate
 
 #: Thesis appendix A.3: the grouping window (array_thresh) and the search's end
 #: (finish_thresh, 6 m of path at 44.1 kHz and 343 m/s), in samples.
@@ -48,6 +49,13 @@ MERGED_SIGMA_SAMPLES = 0.3
 #: Timing spread (samples) given to a peak bent by an unresolved arrival (the arrival may lie
 #: a pulse's half-width away and pull it by up to a sample).
 BENT_SIGMA_SAMPLES = 1.0
+#: Two echoes merge into one peak of a channel when their arrivals there lie within this many
+#: samples of it (a band-limited pulse resolves no closer pair).
+MERGE_REACH_SAMPLES = 2.0
+#: ... or this many standard deviations of where the other three channels put it.
+MERGE_SIGMAS = 3.0
+#: Timing spread (samples) of the channel a merged pair's groups are located without.
+SET_ASIDE_SIGMA_SAMPLES = 1e3
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
 #: Spread (of the log) of amplitude x path across one source's channels, noise aside: what
@@ -107,11 +115,15 @@ class Groups:
         Which peak of each channel's list the arrival is.
     located : Located
         The virtual source of each group, as localized while grouping.
+    set_aside : (G, M) bool array
+        The channel a group was located without: its peak holds this echo merged with another
+        group's (see `group_consistent`'s `merged_check`).
     """
 
     delays_samples: NDArray[np.float64]
     peak_index: NDArray[np.int64]
     located: Located
+    set_aside: NDArray[np.bool_]
 
     def __len__(self) -> int:
         return int(self.delays_samples.shape[0])
@@ -126,6 +138,7 @@ def group_consistent(
     chi2_gate: float = CHI2_GATE,
     amplitude_sigmas: Sequence[NDArray[np.float64]] | None = None,
     bent: Sequence[NDArray[np.bool_]] | None = None,
+    merged_check: MergedCheck | None = None,
 ) -> Groups:
     """Groups of one peak per channel that a single point source explains.
 
@@ -146,6 +159,13 @@ def group_consistent(
     bent : M arrays of bool, optional
         Peaks whose pulse fit an unresolved arrival bent: a group with one such peak is
         located from its other three channels.
+    merged_check : MergedCheck, optional
+        Whether one peak of a channel holds two echoes arriving at given times with given
+        amplitudes (the response itself tells). With it, two combinations of peaks left over
+        that share a peak of one channel, each put by its other three channels within
+        MERGE_REACH_SAMPLES of it and on either side of it, become two groups, each located
+        from its other three channels, where the check accepts that peak as their two
+        echoes merged: two walls nearly as far away, seen by one microphone at one time.
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
@@ -158,8 +178,12 @@ def group_consistent(
         return _empty_groups(n_channels)
     times = np.stack([delays_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
     sigmas = np.stack([sigma_samples[ch][index[:, ch]] for ch in range(n_channels)], axis=1)
+    feasible = None
     if n_channels == 4:  # most chance combinations fail the ranges' gate: take them out first
-        plausible = linear_chi2(times, microphones * samples_per_metre, sigmas) <= LINEAR_GATE_FACTOR * chi2_gate
+        inconsistency, gradient = linear_inconsistency(times, microphones * samples_per_metre)
+        linear = inconsistency**2 / np.maximum(np.sum((gradient * sigmas) ** 2, axis=1), 1e-300)
+        feasible = (index, times, sigmas, inconsistency, gradient)
+        plausible = linear <= LINEAR_GATE_FACTOR * chi2_gate
         index, times, sigmas = index[plausible], times[plausible], sigmas[plausible]
     amps = np.abs(np.stack([amplitudes[ch][index[:, ch]] for ch in range(n_channels)], axis=1))
     # One source's echo falls off as 1 / path, so amplitude x path is alike in every channel;
@@ -211,7 +235,174 @@ def group_consistent(
         result.positions[relocate] = again.positions
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2
-    return Groups(delays_samples=times[order], peak_index=index[order], located=result)
+    groups = Groups(times[order], index[order], result, np.zeros((order.size, n_channels), dtype=bool))
+    if merged_check is None or feasible is None:
+        return groups
+    strengths = [np.abs(a) * d for a, d in zip(amplitudes, delays_samples)]
+    return _with_merged_pairs(groups, *feasible, strengths, microphones, samples_per_metre, merged_check)
+
+
+class MergedCheck(Protocol):
+    def __call__(self, channel: int, peak: int, arrivals: NDArray[np.float64], arrival_sigmas: NDArray[np.float64],
+                 amplitudes: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """Peak `peak` of `channel` resolved into two echoes expected at `arrivals` (samples,
+        times of flight, known to `arrival_sigmas`) with about `amplitudes`: their times, the
+        times' standard deviations, and a misfit, at most 1 where the peak is those two
+        echoes (lower better), inf where it is not."""
+
+
+def _with_merged_pairs(
+    groups: Groups, index: NDArray[np.int64], times: NDArray[np.float64], sigmas: NDArray[np.float64],
+    inconsistency: NDArray[np.float64], gradient: NDArray[np.float64], strengths: Sequence[NDArray[np.float64]],
+    microphones: NDArray[np.float64], samples_per_metre: float, merged_check: MergedCheck,
+) -> Groups:
+    """`groups` with the merged pairs found among the combinations `index` (C, 4), given each
+    one's `linear_inconsistency` (samples): two combinations sharing one peak, each either a
+    group already or of peaks no group holds, are each put by their other three channels near
+    it; `merged_check` resolves the peak into their two echoes; both are located again with
+    their times there."""
+    n_channels = index.shape[1]
+    n_peaks = int(index.max(initial=0)) + 1
+    holder = np.full((n_channels, n_peaks), -1)
+    for g in range(len(groups)):
+        holder[np.arange(n_channels), groups.peak_index[g]] = g
+    # how far each peak lies from where its combination's other three put it, to first order,
+    # and how well they put it
+    weighted = (gradient * sigmas) ** 2
+    spread = np.sqrt(np.maximum(weighted.sum(axis=1, keepdims=True) - weighted, 0.0)) / np.abs(gradient)
+    near = np.abs(inconsistency[:, None]) <= (MERGE_REACH_SAMPLES + MERGE_SIGMAS * spread) * np.abs(gradient)
+    log_strength = np.log(np.maximum(np.stack([s[index[:, ch]] for ch, s in enumerate(strengths)], axis=1), 1e-300))
+    pairs, is_group = _pair_trials(index, near, holder, np.ascontiguousarray(groups.peak_index), log_strength,
+                                   np.log(AMPLITUDE_SPREAD))
+    if pairs.shape[0] == 0:
+        return groups
+    members = pairs[:, :2].reshape(-1)
+    aside = np.repeat(pairs[:, 2], 2)
+    widened = sigmas[members].copy()
+    widened[np.arange(members.size), aside] = SET_ASIDE_SIGMA_SAMPLES
+    located = locate(times[members] / samples_per_metre, microphones, widened / samples_per_metre)
+    towards = located.positions - microphones[aside]
+    distance = np.linalg.norm(towards, axis=1)
+    unit = towards / distance[:, None]
+    arrivals = (distance * samples_per_metre).reshape(-1, 2)
+    arrival_sigmas = (np.sqrt(np.einsum("gi,gij,gj->g", unit, located.covariances, unit)) * samples_per_metre).reshape(-1, 2)
+    kept = np.where(np.arange(n_channels)[None, :] != aside[:, None], log_strength[members], 0.0)
+    amplitudes = np.exp(kept.sum(axis=1) / (n_channels - 1)).reshape(-1, 2) / arrivals
+    merged_at = times[pairs[:, 0], pairs[:, 2]]
+    merged_peak = index[pairs[:, 0], pairs[:, 2]]
+    near = np.all(np.abs(arrivals - merged_at[:, None]) <= MERGE_REACH_SAMPLES + MERGE_SIGMAS * arrival_sigmas, axis=1)
+    resolved = [merged_check(int(k), int(index[a, k]), arrivals[p], arrival_sigmas[p], amplitudes[p]) if near[p]
+                else (arrivals[p], arrival_sigmas[p], np.inf) for p, (a, _, k) in enumerate(pairs)]
+    misfit = np.array([r[2] for r in resolved])
+    # a peak that several pairs could be is none of them surely: the tail's dense peaks
+    passing = np.flatnonzero(misfit <= 1.0)
+    _, which, counts = np.unique(pairs[passing, 2] * n_peaks + merged_peak[passing], return_inverse=True, return_counts=True)
+    misfit[passing[counts[which] > 1]] = np.inf
+    result_times, result_sigmas = times.copy(), sigmas.copy()
+    accepted: list[int] = []
+    dropped: set[int] = set()
+    for p in np.argsort(misfit):
+        if not misfit[p] <= 1.0:
+            break
+        a, b, k = pairs[p]
+        peaks = np.concatenate([index[a], index[b]])
+        rows_of = np.tile(np.arange(n_channels), 2)
+        if np.any(holder[rows_of, peaks] == -2) or not _only_own_groups(index[a], index[b], is_group[a], is_group[b], holder,
+                                                                          groups.peak_index):
+            continue
+        dropped.update(int(g) for g in holder[rows_of, peaks] if g >= 0)
+        holder[rows_of, peaks] = -2  # now a pair's
+        result_times[a, k], result_times[b, k] = resolved[p][0]
+        result_sigmas[a, k], result_sigmas[b, k] = resolved[p][1]
+        accepted.append(int(p))
+    if not accepted:
+        return groups
+    chosen = pairs[accepted][:, :2].reshape(-1)
+    again = locate(result_times[chosen] / samples_per_metre, microphones, result_sigmas[chosen] / samples_per_metre)
+    keep = np.setdiff1d(np.arange(len(groups)), np.array(sorted(dropped), dtype=np.int64))
+    set_aside = np.zeros((chosen.size, n_channels), dtype=bool)
+    set_aside[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = True
+    all_times = np.concatenate([groups.delays_samples[keep], result_times[chosen]])
+    order = np.argsort(all_times.mean(axis=1), kind="stable")
+    return Groups(
+        all_times[order],
+        np.concatenate([groups.peak_index[keep], index[chosen]])[order],
+        Located(
+            np.concatenate([groups.located.positions[keep], again.positions])[order],
+            np.concatenate([groups.located.covariances[keep], again.covariances])[order],
+            np.concatenate([groups.located.chi2[keep], again.chi2])[order],
+        ),
+        np.concatenate([groups.set_aside[keep], set_aside])[order],
+    )
+
+
+@njit(cache=True)
+def _pair_trials(index, near, holder, group_peaks, log_strength, max_spread):
+    """The pairs (a, b, k) of combinations that may share a merged peak in channel k: both
+    put near it by their other three channels (`near`), whose amplitudes x paths agree within
+    `max_spread` (of the log); apart in every other channel; their peaks free or held by one
+    of them or by a group made of their peaks alone. And which group each combination is (-1:
+    none)."""
+    n_combinations, n_channels = index.shape
+    is_group = np.full(n_combinations, -1)
+    for c in range(n_combinations):
+        g = holder[0, index[c, 0]]
+        if g >= 0:
+            same = True
+            for ch in range(n_channels):
+                same = same and group_peaks[g, ch] == index[c, ch]
+            if same:
+                is_group[c] = g
+    keys = np.empty(n_combinations * n_channels, dtype=np.int64)
+    members = np.empty(n_combinations * n_channels, dtype=np.int64)
+    n = 0
+    n_peaks = holder.shape[1]
+    for c in range(n_combinations):
+        for k in range(n_channels):
+            if not near[c, k]:
+                continue
+            low, high = np.inf, -np.inf
+            for ch in range(n_channels):
+                if ch != k:
+                    low, high = min(low, log_strength[c, ch]), max(high, log_strength[c, ch])
+            if high - low <= max_spread:
+                keys[n], members[n] = k * n_peaks + index[c, k], c * n_channels + k
+                n += 1
+    order = np.argsort(keys[:n])
+    found = []
+    for i in range(n):
+        first = order[i]
+        for j in range(i + 1, n):
+            second = order[j]
+            if keys[second] != keys[first]:
+                break
+            a, b, k = members[first] // n_channels, members[second] // n_channels, members[first] % n_channels
+            apart = True
+            for ch in range(n_channels):
+                apart = apart and (ch == k or index[a, ch] != index[b, ch])
+            if apart and _only_own_groups(index[a], index[b], is_group[a], is_group[b], holder, group_peaks):
+                found.append((a, b, k))
+    pairs = np.empty((len(found), 3), dtype=np.int64)
+    for p in range(len(found)):
+        pairs[p, 0], pairs[p, 1], pairs[p, 2] = found[p]
+    return pairs, is_group
+
+
+@njit(cache=True)
+def _only_own_groups(first, second, first_group, second_group, holder, group_peaks):
+    """Whether every group holding a peak of the two combinations `first` and `second` is one
+    of them, or made of their peaks alone (a chimera of the two echoes)."""
+    n_channels = first.size
+    for which in range(2):
+        row = first if which == 0 else second
+        for ch in range(n_channels):
+            g = holder[ch, row[ch]]
+            if g < 0 or g == first_group or g == second_group:
+                continue
+            for other in range(n_channels):
+                if group_peaks[g, other] != first[other] and group_peaks[g, other] != second[other]:
+                    return False
+    return True
 
 
 @njit(cache=True)
@@ -306,4 +497,5 @@ def _empty_groups(n_channels: int) -> Groups:
         delays_samples=np.zeros((0, n_channels)),
         peak_index=np.zeros((0, n_channels), dtype=np.int64),
         located=Located(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)),
+        set_aside=np.zeros((0, n_channels), dtype=bool),
     )

@@ -86,23 +86,33 @@ def linear_chi2(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: Arra
     """The chi-square of four ranges' one inconsistency, to first order, without iterating.
 
     The differenced range equations fix the source v exactly from four ranges; what is left is
-    e = |v - m_0| - r_0, and e^2 / var(e), with var(e) propagated from the range variances,
-    is `locate`'s chi-square to first order. A cheap gate before the full fit.
+    e = |v - m_0| - r_0 (`linear_inconsistency`), and e^2 / var(e), with var(e) propagated
+    from the range variances, is `locate`'s chi-square to first order. A cheap gate before the
+    full fit.
 
     Parameters as for `locate`, with M = 4 microphones.
     """
     r = np.atleast_2d(np.asarray(ranges_m, dtype=np.float64))
-    mics = np.asarray(microphones, dtype=np.float64)
-    if mics.shape[0] != 4:
-        raise ValueError("linear_chi2 takes four microphones")
+    inconsistency, gradient = linear_inconsistency(r, microphones)
     sigma = np.broadcast_to(np.asarray(range_sigma_m, dtype=np.float64), r.shape)
+    return inconsistency**2 / np.maximum(np.sum((gradient * sigma) ** 2, axis=1), 1e-300)
+
+
+def linear_inconsistency(ranges_m: ArrayLike, microphones: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The one inconsistency e of each group of four ranges (see `linear_chi2`) and its
+    gradient de/dr_i (G, 4). To first order, e / (de/dr_k) is how far range k lies from
+    where the other three put its source: the range it would have, were it alone in error."""
+    r = np.atleast_2d(np.asarray(ranges_m, dtype=np.float64))
+    mics = np.asarray(microphones, dtype=np.float64)
+    if mics.shape[0] != 4 or r.shape[1] != 4:
+        raise ValueError("the linear inconsistency takes four microphones")
     solve = np.linalg.inv(2.0 * (mics[1:] - mics[0]))
     rhs = (np.sum(mics[1:] ** 2, axis=1) - np.sum(mics[0] ** 2))[None, :] - (r[:, 1:] ** 2 - r[:, :1] ** 2)
     towards = rhs @ solve.T - mics[0]
     distance = np.linalg.norm(towards, axis=1)
     along = (towards / np.maximum(distance, 1e-12)[:, None]) @ solve  # u . (dv/d rhs_j)
     gradient = np.concatenate([(2.0 * r[:, 0] * along.sum(axis=1) - 1.0)[:, None], -2.0 * r[:, 1:] * along], axis=1)
-    return (distance - r[:, 0]) ** 2 / np.maximum(np.sum((gradient * sigma) ** 2, axis=1), 1e-300)
+    return distance - r[:, 0], gradient
 
 
 @njit(cache=True)

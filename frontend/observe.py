@@ -18,12 +18,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
-from frontend.grouping import THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
+from frontend.grouping import AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
 from frontend.images import explained_as_image, partner_images
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve
 from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, stands_out
-from frontend.pulse import timing_information
+from frontend.pulse import HALF_WIDTH, fit_merged_pulses, timing_information
 from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.equalizer import equalize
 from frontend.sweep import Sweep, deconvolve_sweep
@@ -259,7 +259,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # the pulse model's own error, as the direct sound shows it, floors every peak's timing
     timing_floor = max(settings.timing_floor_samples, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
-    delays, amplitudes, sigmas, noises, blended = [], [], [], [], []
+    delays, amplitudes, sigmas, noises, blended, floors = [], [], [], [], [], []
     found_delays: list[NDArray[np.float64]] = []
     found_strengths: list[NDArray[np.float64]] = []
     expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre) + latency
@@ -289,10 +289,11 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         amplitudes.append(amplitude)
         sigmas.append(np.hypot(spread, timing_floor))
         noises.append(noise)
+        floors.append(floor)
         blended.append(residuals > np.maximum(settings.misfit_sigmas**2 * floor**2, (misfit * amplitude) ** 2))
     groups = group_consistent(
         delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises,
-        bent=blended,
+        bent=blended, merged_check=_MergedEchoes(h, latency, direct.bandwidth, delays, floors, timing_floor, settings.misfit_sigmas, settings.grouping_chi2),
     )
     if len(groups) == 0:
         return []
@@ -309,7 +310,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # an echo bent by an unresolved neighbour gives a less certain wall, unless one channel
     # alone was bent and the other three, which the grouping then located it from, fix the
     # wall's direction to within `bent_angle_sigma_deg`
-    bent_channels = np.sum([blended[ch][groups.peak_index[:, ch]] for ch in range(h.shape[0])], axis=0)
+    bent_channels = np.sum([blended[ch][groups.peak_index[:, ch]] & ~groups.set_aside[:, ch] for ch in range(h.shape[0])], axis=0)
     poorly_fixed = angle_sigmas_deg(normals, offsets, covariances) > settings.bent_angle_sigma_deg
     bent = (bent_channels >= 2) | ((bent_channels == 1) & poorly_fixed)
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
@@ -318,6 +319,40 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         WallObservation(normals[g], float(offsets[g]), covariances[g], virtual[g], groups.delays_samples[g], float(confidence[g]))
         for g in order
     ]
+
+
+@dataclass(frozen=True, eq=False)
+class _MergedEchoes:
+    """A peak resolved into two merged echoes (`grouping.MergedCheck`): two pulses fitted to
+    the response around it, each drawn towards where and how strong its other channels say it
+    is. It is those two where the fit leaves no more residual than an unbent pulse's and
+    agrees with what the other channels say (the priors' chi-square within the gate)."""
+
+    responses: NDArray[np.float64]
+    latency: float
+    bandwidth: float
+    delays: list[NDArray[np.float64]]
+    floors: list[NDArray[np.float64]]
+    timing_floor: float
+    misfit_sigmas: float
+    chi2_gate: float
+
+    def __call__(self, channel: int, peak: int, arrivals: NDArray[np.float64], arrival_sigmas: NDArray[np.float64],
+                 amplitudes: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        expected = arrivals + self.latency
+        first = int(np.rint(expected.min())) - HALF_WIDTH
+        last = int(np.rint(expected.max())) + HALF_WIDTH
+        floor = self.floors[channel][peak]
+        if first < 0 or last >= self.responses.shape[1]:
+            return arrivals, arrival_sigmas, np.inf
+        tau, spread, data, prior = fit_merged_pulses(
+            self.responses[channel, first : last + 1], first, expected, np.maximum(arrival_sigmas, self.timing_floor),
+            amplitudes, (AMPLITUDE_SPREAD - 1.0) * amplitudes, floor, self.bandwidth, self.delays[channel][peak] + self.latency,
+        )
+        if abs(tau[1] - tau[0]) > 1.0 / self.bandwidth:  # the pulse fit would have told two arrivals so far apart
+            return arrivals, arrival_sigmas, np.inf
+        misfit = max(data / (self.misfit_sigmas**2 * (last - first + 1) / (2 * HALF_WIDTH + 1)), prior / self.chi2_gate)
+        return tau - self.latency, np.hypot(spread, self.timing_floor), misfit
 
 
 def angle_sigmas_deg(normals: NDArray[np.float64], offsets: NDArray[np.float64], covariances: NDArray[np.float64]) -> NDArray[np.float64]:

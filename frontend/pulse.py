@@ -344,6 +344,106 @@ def refit_without(
     return _refit_near(rir, tau, amplitude, cost, touched, bandwidth)
 
 
+#: Gauss-Newton iterations of the fit of two merged pulses.
+MERGED_ITERATIONS = 8
+
+
+def fit_merged_pulses(
+    samples: NDArray[np.float64], first: int, expected_tau: NDArray[np.float64], tau_sigmas: NDArray[np.float64],
+    expected_amplitudes: NDArray[np.float64], amplitude_sigmas: NDArray[np.float64], noise: float, bandwidth: float,
+    merged_tau: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float]:
+    """Two pulses A_i sinc(B (k - tau_i)) fitted to `samples` (sample k = first + index) where
+    one pulse was fitted at `merged_tau`, each drawn towards where it is expected
+    (`expected_tau` +- `tau_sigmas`, `expected_amplitudes` +- `amplitude_sigmas`): Gauss-Newton
+    on the samples' residual in units of `noise` and those priors, started from the expected
+    delays and from each with the other mirrored about `merged_tau` (one pulse fitted to two
+    lies between them, nearer the stronger). Returns the delays, their standard deviations,
+    the samples' chi-square and the priors' of the best fit."""
+    expected_tau = np.asarray(expected_tau, dtype=np.float64)
+    mirrored = 2.0 * merged_tau - expected_tau[::-1]
+    starts = np.array([expected_tau, [mirrored[0], expected_tau[1]], [expected_tau[0], mirrored[1]]])
+    prior = np.concatenate([expected_tau, np.asarray(expected_amplitudes, dtype=np.float64)])
+    prior_sigma = np.concatenate([np.asarray(tau_sigmas, dtype=np.float64), np.asarray(amplitude_sigmas, dtype=np.float64)])
+    tau, sigma, fit = _fit_merged(np.ascontiguousarray(samples, dtype=np.float64), float(first), starts, prior, prior_sigma,
+                                  float(noise), float(bandwidth))
+    return tau, sigma, float(fit[0]), float(fit[1])
+
+
+@njit(cache=True)
+def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
+    n = samples.size
+    best_tau, best_sigma, best_fit, best_total = prior[:2].copy(), np.full(2, np.inf), np.full(2, np.inf), np.inf
+    information, gradient, inverse = np.zeros((4, 4)), np.zeros(4), np.zeros((4, 4))
+    row = np.zeros(4)
+    for s in range(starts.shape[0]):
+        parameters = prior.copy()
+        parameters[0], parameters[1] = starts[s, 0], starts[s, 1]
+        data, priors = 0.0, 0.0
+        for iteration in range(MERGED_ITERATIONS + 1):
+            information[:, :] = 0.0
+            gradient[:] = 0.0
+            data, priors = 0.0, 0.0
+            for j in range(n):
+                k = first + j
+                g0, s0 = sinc_at(k - parameters[0], bandwidth)
+                g1, s1 = sinc_at(k - parameters[1], bandwidth)
+                residual = (samples[j] - parameters[2] * g0 - parameters[3] * g1) / noise
+                # d(residual)/d(tau_i) = A_i g'(k - tau_i) / noise; d(residual)/d(A_i) = -g_i / noise
+                row[0], row[1], row[2], row[3] = parameters[2] * s0 / noise, parameters[3] * s1 / noise, -g0 / noise, -g1 / noise
+                data += residual * residual
+                for a in range(4):
+                    gradient[a] += row[a] * residual
+                    for b in range(4):
+                        information[a, b] += row[a] * row[b]
+            for a in range(4):
+                residual = (parameters[a] - prior[a]) / prior_sigma[a]
+                priors += residual * residual
+                gradient[a] += residual / prior_sigma[a]
+                information[a, a] += 1.0 / prior_sigma[a] ** 2
+            _invert_spd(information, inverse)
+            if iteration == MERGED_ITERATIONS:
+                break
+            for a in range(4):
+                step = 0.0
+                for b in range(4):
+                    step -= inverse[a, b] * gradient[b]
+                if a < 2:
+                    step = min(max(step, -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES)
+                parameters[a] += step
+        if data + priors < best_total:
+            best_total = data + priors
+            best_tau[0], best_tau[1] = parameters[0], parameters[1]
+            best_sigma[0], best_sigma[1] = np.sqrt(max(inverse[0, 0], 0.0)), np.sqrt(max(inverse[1, 1], 0.0))
+            best_fit[0], best_fit[1] = data, priors
+    return best_tau, best_sigma, best_fit
+
+
+@njit(cache=True)
+def _invert_spd(m, inverse):
+    """`inverse` := the inverse of the small symmetric positive definite matrix `m` (Cholesky)."""
+    size = m.shape[0]
+    lower = np.zeros((size, size))
+    for i in range(size):
+        for j in range(i + 1):
+            total = m[i, j]
+            for p in range(j):
+                total -= lower[i, p] * lower[j, p]
+            lower[i, j] = np.sqrt(max(total, 1e-300)) if i == j else total / lower[j, j]
+    for column in range(size):  # solve L L^T x = e_column
+        y = np.zeros(size)
+        for i in range(size):
+            total = 1.0 if i == column else 0.0
+            for p in range(i):
+                total -= lower[i, p] * y[p]
+            y[i] = total / lower[i, i]
+        for i in range(size - 1, -1, -1):
+            total = y[i]
+            for p in range(i + 1, size):
+                total -= lower[p, i] * inverse[p, column]
+            inverse[i, column] = total / lower[i, i]
+
+
 def estimate_bandwidth(rirs: NDArray[np.float64], peak_indices: NDArray[np.int64]) -> float:
     """Pulse bandwidth B (fraction of Nyquist) shared by isolated strong peaks, one per row of
     `rirs` at `peak_indices` (their maximum samples).

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from frontend.array import DEFAULT_ARRAY, tetrahedron_microphones
-from frontend.localization import linear_chi2, locate, locate_thesis
+from frontend.localization import linear_chi2, linear_inconsistency, locate, locate_thesis
 from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
 
 MICS = DEFAULT_ARRAY.microphones
@@ -58,6 +58,26 @@ def test_linear_chi2_is_the_located_chi2_to_first_order():
     assert np.mean(linear) == pytest.approx(1.0, rel=0.1)  # one degree of freedom
     with pytest.raises(ValueError):
         linear_chi2(ranges[:, :3], MICS[:3], sigma[:, :3])
+
+
+def test_the_linear_inconsistency_tells_how_far_one_range_lies_from_where_the_other_three_put_it():
+    # one range of four exact ones moved by up to a sample (7.8 mm), sources 0.5-9 m away:
+    # e / (de/dr_k) gives back the move, against the exact leave-one-out range
+    rng = np.random.default_rng(5)
+    directions = rng.standard_normal((2000, 3))
+    points = directions / np.linalg.norm(directions, axis=1, keepdims=True) * rng.uniform(0.5, 9.0, (2000, 1))
+    exact = np.linalg.norm(points[:, None, :] - MICS[None, :, :], axis=2)
+    channel = rng.integers(0, 4, 2000)
+    move = rng.uniform(-7.8e-3, 7.8e-3, 2000)
+    ranges = exact.copy()
+    ranges[np.arange(2000), channel] += move
+    inconsistency, gradient = linear_inconsistency(ranges, MICS)
+    estimate = inconsistency / gradient[np.arange(2000), channel]
+    # to first order only: half the moves within 2 per cent of the largest, 95 % within a quarter
+    # (the grouping reads it as a first sieve, then locates from the other three)
+    assert np.median(np.abs(estimate - move)) < 0.02 * 7.8e-3
+    assert np.percentile(np.abs(estimate - move), 95) < 0.25 * 7.8e-3
+    assert np.allclose(inconsistency[np.abs(move) < 1e-9], 0.0, atol=1e-9)
 
 
 def test_any_array_not_only_the_tetrahedron():

@@ -5,7 +5,7 @@ import pytest
 
 from frontend.errors import AcousticSlamError
 from frontend.peaks import PeakMethod, find_peaks
-from frontend.pulse import OFFSETS, PETERSON_BANDWIDTH, sinc_and_slope
+from frontend.pulse import OFFSETS, PETERSON_BANDWIDTH, fit_merged_pulses, sinc_and_slope
 from sim import Pulse, render_rirs
 
 RNG_TAUS = np.random.default_rng(11).uniform(0.0, 1.0, 300)
@@ -186,3 +186,28 @@ def test_looking_for_hidden_arrivals_only_beside_echoes_that_stand_out_hears_the
     assert fitted[False] < fitted[True]
     assert len(heard[False]) >= 4
     np.testing.assert_allclose(heard[False], heard[True], atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_two_merged_pulses_are_resolved_where_one_is_known_from_elsewhere(seed):
+    """Two pulses 0.3 to 1.2 samples apart through a 300-8000 Hz chain (B = 0.36) look like one;
+    given where one of them is (to 0.03 samples) and only roughly the other (to 0.6 samples,
+    start half a sample off), the fit finds both within three of its own standard deviations,
+    at 30 dB of echo SNR, and the other one's spread is well under its prior's."""
+    rng = np.random.default_rng(seed)
+    bandwidth, noise = 0.36, 1.0 / 30.0
+    misses = 0
+    for _ in range(50):
+        tau = np.array([100.0 + rng.uniform(-0.5, 0.5), 0.0])
+        tau[1] = tau[0] + rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 1.2)
+        amplitude = rng.uniform(0.6, 1.0, 2)
+        k = np.arange(90, 111)
+        samples = np.sinc(bandwidth * (k[:, None] - tau[None, :])) @ amplitude + noise * rng.standard_normal(k.size)
+        merged = tau @ amplitude / amplitude.sum()
+        expected = np.array([tau[0] + 0.03 * rng.standard_normal(), tau[1] + rng.choice([-0.5, 0.5])])
+        first, last = int(np.rint(expected.min())) - 2, int(np.rint(expected.max())) + 2
+        found, spread, _, _ = fit_merged_pulses(samples[first - 90 : last - 89], first, expected, np.array([0.03, 0.6]),
+                                                amplitude * 1.1, 0.25 * amplitude, noise, bandwidth, merged)
+        misses += np.any(np.abs(found - tau) > 3.0 * spread + 0.01)
+        assert spread[1] < 0.6
+    assert misses <= 3
