@@ -285,7 +285,8 @@ def _with_merged_pairs(
     distance = np.linalg.norm(towards, axis=1)
     unit = towards / distance[:, None]
     arrivals = (distance * samples_per_metre).reshape(-1, 2)
-    arrival_sigmas = (np.sqrt(np.einsum("gi,gij,gj->g", unit, located.covariances, unit)) * samples_per_metre).reshape(-1, 2)
+    variance = np.maximum(np.einsum("gi,gij,gj->g", unit, located.covariances, unit), 0.0)
+    arrival_sigmas = (np.sqrt(variance) * samples_per_metre).reshape(-1, 2)
     kept = np.where(np.arange(n_channels)[None, :] != aside[:, None], log_strength[members], 0.0)
     amplitudes = np.exp(kept.sum(axis=1) / (n_channels - 1)).reshape(-1, 2) / arrivals
     merged_at = times[pairs[:, 0], pairs[:, 2]]
@@ -340,7 +341,7 @@ def _with_merged_pairs(
 def _pair_trials(index, near, holder, group_peaks, log_strength, max_spread):
     """The pairs (a, b, k) of combinations that may share a merged peak in channel k: both
     put near it by their other three channels (`near`), whose amplitudes x paths agree within
-    `max_spread` (of the log); apart in every other channel; their peaks free or held by one
+    `max_spread` (of the log; noise aside: a looser test let more chance pairs through); apart in every other channel; their peaks free or held by one
     of them or by a group made of their peaks alone. And which group each combination is (-1:
     none)."""
     n_combinations, n_channels = index.shape

@@ -349,7 +349,7 @@ class _MergedEchoes:
             self.responses[channel, first : last + 1], first, expected, np.maximum(arrival_sigmas, self.timing_floor),
             amplitudes, (AMPLITUDE_SPREAD - 1.0) * amplitudes, floor, self.bandwidth, self.delays[channel][peak] + self.latency,
         )
-        if abs(tau[1] - tau[0]) > 1.0 / self.bandwidth:  # the pulse fit would have told two arrivals so far apart
+        if abs(tau[1] - tau[0]) > MERGED_SEPARATION / self.bandwidth:  # the peak search would have told them apart
             return arrivals, arrival_sigmas, np.inf
         misfit = max(data / (self.misfit_sigmas**2 * (last - first + 1) / (2 * HALF_WIDTH + 1)), prior / self.chi2_gate)
         return tau - self.latency, np.hypot(spread, self.timing_floor), misfit
@@ -374,6 +374,9 @@ def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre:
     return np.linalg.norm(array.microphones[:, None, :] - images[None, :, :], axis=2) * samples_per_metre
 
 
+#: Two arrivals further apart than this many pulse widths (1 / B samples, the sinc's first
+#: zero) show as two peaks, unless one is far the weaker: one peak holds no such pair.
+MERGED_SEPARATION = 1.5
 #: The in-scan image test mirrors in at most this many of the scan's walls, nearest first.
 MAX_EXPLAINERS = 12
 #: Its tolerance grows with the echo's path by this much per metre: the mirrors' angle
