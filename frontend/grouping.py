@@ -243,12 +243,14 @@ def group_consistent(
 
 
 class MergedCheck(Protocol):
-    def __call__(self, channel: int, peak: int, arrivals: NDArray[np.float64], arrival_sigmas: NDArray[np.float64],
-                 amplitudes: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-        """Peak `peak` of `channel` resolved into two echoes expected at `arrivals` (samples,
-        times of flight, known to `arrival_sigmas`) with about `amplitudes`: their times, the
-        times' standard deviations, and a misfit, at most 1 where the peak is those two
-        echoes (lower better), inf where it is not."""
+    def __call__(self, channels: NDArray[np.int64], peaks: NDArray[np.int64], arrivals: NDArray[np.float64],
+                 arrival_sigmas: NDArray[np.float64], amplitudes: NDArray[np.float64],
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Each peak `peaks[p]` of channel `channels[p]` resolved into two echoes expected at
+        `arrivals[p]` (samples, times of flight, known to `arrival_sigmas[p]`) with about
+        `amplitudes[p]` (all (P, 2)): their times and the times' standard deviations (P, 2),
+        and a misfit (P,), at most 1 where the peak is those two echoes (lower better), inf
+        where it is not."""
 
 
 def _with_merged_pairs(
@@ -262,18 +264,16 @@ def _with_merged_pairs(
     it; `merged_check` resolves the peak into their two echoes; both are located again with
     their times there."""
     n_channels = index.shape[1]
-    n_peaks = int(index.max(initial=0)) + 1
+    n_peaks = max(len(strength) for strength in strengths)
     holder = np.full((n_channels, n_peaks), -1)
     for g in range(len(groups)):
         holder[np.arange(n_channels), groups.peak_index[g]] = g
-    # how far each peak lies from where its combination's other three put it, to first order,
-    # and how well they put it
-    weighted = (gradient * sigmas) ** 2
-    spread = np.sqrt(np.maximum(weighted.sum(axis=1, keepdims=True) - weighted, 0.0)) / np.abs(gradient)
-    near = np.abs(inconsistency[:, None]) <= (MERGE_REACH_SAMPLES + MERGE_SIGMAS * spread) * np.abs(gradient)
-    log_strength = np.log(np.maximum(np.stack([s[index[:, ch]] for ch, s in enumerate(strengths)], axis=1), 1e-300))
-    pairs, is_group = _pair_trials(index, near, holder, np.ascontiguousarray(groups.peak_index), log_strength,
-                                   np.log(AMPLITUDE_SPREAD))
+    padded = np.zeros((n_channels, n_peaks))
+    for ch, strength in enumerate(strengths):
+        padded[ch, : strength.size] = strength
+    log_strength = np.log(np.maximum(padded, 1e-300))
+    pairs, is_group = _pair_trials(index, inconsistency, gradient, sigmas, holder, np.ascontiguousarray(groups.peak_index),
+                                   log_strength, np.log(AMPLITUDE_SPREAD))
     if pairs.shape[0] == 0:
         return groups
     members = pairs[:, :2].reshape(-1)
@@ -287,14 +287,14 @@ def _with_merged_pairs(
     arrivals = (distance * samples_per_metre).reshape(-1, 2)
     variance = np.maximum(np.einsum("gi,gij,gj->g", unit, located.covariances, unit), 0.0)
     arrival_sigmas = (np.sqrt(variance) * samples_per_metre).reshape(-1, 2)
-    kept = np.where(np.arange(n_channels)[None, :] != aside[:, None], log_strength[members], 0.0)
+    member_strength = log_strength[np.arange(n_channels)[None, :], index[members]]
+    kept = np.where(np.arange(n_channels)[None, :] != aside[:, None], member_strength, 0.0)
     amplitudes = np.exp(kept.sum(axis=1) / (n_channels - 1)).reshape(-1, 2) / arrivals
     merged_at = times[pairs[:, 0], pairs[:, 2]]
     merged_peak = index[pairs[:, 0], pairs[:, 2]]
     near = np.all(np.abs(arrivals - merged_at[:, None]) <= MERGE_REACH_SAMPLES + MERGE_SIGMAS * arrival_sigmas, axis=1)
-    resolved = [merged_check(int(k), int(index[a, k]), arrivals[p], arrival_sigmas[p], amplitudes[p]) if near[p]
-                else (arrivals[p], arrival_sigmas[p], np.inf) for p, (a, _, k) in enumerate(pairs)]
-    misfit = np.array([r[2] for r in resolved])
+    resolved_times, resolved_sigmas, misfit = merged_check(pairs[:, 2], merged_peak, arrivals, arrival_sigmas, amplitudes)
+    misfit = np.where(near, misfit, np.inf)
     # a peak that several pairs could be is none of them surely: the tail's dense peaks
     passing = np.flatnonzero(misfit <= 1.0)
     _, which, counts = np.unique(pairs[passing, 2] * n_peaks + merged_peak[passing], return_inverse=True, return_counts=True)
@@ -313,8 +313,8 @@ def _with_merged_pairs(
             continue
         dropped.update(int(g) for g in holder[rows_of, peaks] if g >= 0)
         holder[rows_of, peaks] = -2  # now a pair's
-        result_times[a, k], result_times[b, k] = resolved[p][0]
-        result_sigmas[a, k], result_sigmas[b, k] = resolved[p][1]
+        result_times[a, k], result_times[b, k] = resolved_times[p]
+        result_sigmas[a, k], result_sigmas[b, k] = resolved_sigmas[p]
         accepted.append(int(p))
     if not accepted:
         return groups
@@ -338,9 +338,12 @@ def _with_merged_pairs(
 
 
 @njit(cache=True)
-def _pair_trials(index, near, holder, group_peaks, log_strength, max_spread):
+def _pair_trials(index, inconsistency, gradient, sigmas, holder, group_peaks, log_strength, max_spread):
     """The pairs (a, b, k) of combinations that may share a merged peak in channel k: both
-    put near it by their other three channels (`near`), whose amplitudes x paths agree within
+    put near it by their other three channels (to first order, the `linear_inconsistency`
+    over its gradient: within MERGE_REACH_SAMPLES and MERGE_SIGMAS of the spread the other
+    three channels' `sigmas` give it), whose amplitudes x paths (`log_strength`, per channel
+    and peak) agree within
     `max_spread` (of the log; noise aside: a looser test let more chance pairs through); apart in every other channel; their peaks free or held by one
     of them or by a group made of their peaks alone. And which group each combination is (-1:
     none)."""
@@ -359,13 +362,19 @@ def _pair_trials(index, near, holder, group_peaks, log_strength, max_spread):
     n = 0
     n_peaks = holder.shape[1]
     for c in range(n_combinations):
+        total = 0.0
+        for ch in range(n_channels):
+            total += (gradient[c, ch] * sigmas[c, ch]) ** 2
         for k in range(n_channels):
-            if not near[c, k]:
+            slope = abs(gradient[c, k])
+            spread = np.sqrt(max(total - (gradient[c, k] * sigmas[c, k]) ** 2, 0.0))
+            if abs(inconsistency[c]) > MERGE_REACH_SAMPLES * slope + MERGE_SIGMAS * spread:
                 continue
             low, high = np.inf, -np.inf
             for ch in range(n_channels):
                 if ch != k:
-                    low, high = min(low, log_strength[c, ch]), max(high, log_strength[c, ch])
+                    value = log_strength[ch, index[c, ch]]
+                    low, high = min(low, value), max(high, value)
             if high - low <= max_spread:
                 keys[n], members[n] = k * n_peaks + index[c, k], c * n_channels + k
                 n += 1

@@ -293,7 +293,8 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         blended.append(residuals > np.maximum(settings.misfit_sigmas**2 * floor**2, (misfit * amplitude) ** 2))
     groups = group_consistent(
         delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises,
-        bent=blended, merged_check=_MergedEchoes(h, latency, direct.bandwidth, delays, floors, timing_floor, settings.misfit_sigmas, settings.grouping_chi2),
+        bent=blended, merged_check=_MergedEchoes(h, latency, direct.bandwidth, delays, floors, timing_floor, settings.misfit_sigmas, misfit,
+                                                 settings.grouping_chi2),
     )
     if len(groups) == 0:
         return []
@@ -321,6 +322,11 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     ]
 
 
+#: Two arrivals further apart than this many pulse widths (1 / B samples, the sinc's first
+#: zero) show as two peaks, unless one is far the weaker: one peak holds no such pair.
+MERGED_SEPARATION = 1.5
+
+
 @dataclass(frozen=True, eq=False)
 class _MergedEchoes:
     """A peak resolved into two merged echoes (`grouping.MergedCheck`): two pulses fitted to
@@ -335,23 +341,25 @@ class _MergedEchoes:
     floors: list[NDArray[np.float64]]
     timing_floor: float
     misfit_sigmas: float
+    misfit: float
     chi2_gate: float
 
-    def __call__(self, channel: int, peak: int, arrivals: NDArray[np.float64], arrival_sigmas: NDArray[np.float64],
-                 amplitudes: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-        expected = arrivals + self.latency
-        first = int(np.rint(expected.min())) - HALF_WIDTH
-        last = int(np.rint(expected.max())) + HALF_WIDTH
-        floor = self.floors[channel][peak]
-        if first < 0 or last >= self.responses.shape[1]:
-            return arrivals, arrival_sigmas, np.inf
-        tau, spread, data, prior = fit_merged_pulses(
-            self.responses[channel, first : last + 1], first, expected, np.maximum(arrival_sigmas, self.timing_floor),
-            amplitudes, (AMPLITUDE_SPREAD - 1.0) * amplitudes, floor, self.bandwidth, self.delays[channel][peak] + self.latency,
+    def __call__(self, channels: NDArray[np.int64], peaks: NDArray[np.int64], arrivals: NDArray[np.float64],
+                 arrival_sigmas: NDArray[np.float64], amplitudes: NDArray[np.float64],
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        # the noise, or where there is little, the least misfit an unbent pulse's fit may leave
+        floor = np.array([self.floors[ch][peak] for ch, peak in zip(channels, peaks)])
+        floor = np.maximum(floor, self.misfit * amplitudes.max(axis=1) / self.misfit_sigmas)
+        merged = np.array([self.delays[ch][peak] for ch, peak in zip(channels, peaks)]) + self.latency
+        tau, spread, data, prior, samples = fit_merged_pulses(
+            self.responses, channels, arrivals + self.latency, np.maximum(arrival_sigmas, self.timing_floor), amplitudes,
+            (AMPLITUDE_SPREAD - 1.0) * amplitudes, floor, self.bandwidth, merged,
         )
-        if abs(tau[1] - tau[0]) > MERGED_SEPARATION / self.bandwidth:  # the peak search would have told them apart
-            return arrivals, arrival_sigmas, np.inf
-        misfit = max(data / (self.misfit_sigmas**2 * (last - first + 1) / (2 * HALF_WIDTH + 1)), prior / self.chi2_gate)
+        # the residual an unbent pulse may leave on its 5 samples, pro rata
+        allowed = self.misfit_sigmas**2 * np.maximum(samples, 1) / (2 * HALF_WIDTH + 1)
+        misfit = np.maximum(data / allowed, prior / self.chi2_gate)
+        # two arrivals so far apart would have shown as two peaks
+        misfit[np.abs(tau[:, 1] - tau[:, 0]) > MERGED_SEPARATION / self.bandwidth] = np.inf
         return tau - self.latency, np.hypot(spread, self.timing_floor), misfit
 
 
@@ -374,9 +382,6 @@ def _expected_delays(planes: ArrayLike, array: ArrayGeometry, samples_per_metre:
     return np.linalg.norm(array.microphones[:, None, :] - images[None, :, :], axis=2) * samples_per_metre
 
 
-#: Two arrivals further apart than this many pulse widths (1 / B samples, the sinc's first
-#: zero) show as two peaks, unless one is far the weaker: one peak holds no such pair.
-MERGED_SEPARATION = 1.5
 #: The in-scan image test mirrors in at most this many of the scan's walls, nearest first.
 MAX_EXPLAINERS = 12
 #: Its tolerance grows with the echo's path by this much per metre: the mirrors' angle

@@ -349,29 +349,58 @@ MERGED_ITERATIONS = 8
 
 
 def fit_merged_pulses(
-    samples: NDArray[np.float64], first: int, expected_tau: NDArray[np.float64], tau_sigmas: NDArray[np.float64],
-    expected_amplitudes: NDArray[np.float64], amplitude_sigmas: NDArray[np.float64], noise: float, bandwidth: float,
-    merged_tau: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float]:
-    """Two pulses A_i sinc(B (k - tau_i)) fitted to `samples` (sample k = first + index) where
-    one pulse was fitted at `merged_tau`, each drawn towards where it is expected
-    (`expected_tau` +- `tau_sigmas`, `expected_amplitudes` +- `amplitude_sigmas`): Gauss-Newton
-    on the samples' residual in units of `noise` and those priors, started from the expected
-    delays and from each with the other mirrored about `merged_tau` (one pulse fitted to two
-    lies between them, nearer the stronger). Returns the delays, their standard deviations,
-    the samples' chi-square and the priors' of the best fit."""
-    expected_tau = np.asarray(expected_tau, dtype=np.float64)
-    mirrored = 2.0 * merged_tau - expected_tau[::-1]
-    starts = np.array([expected_tau, [mirrored[0], expected_tau[1]], [expected_tau[0], mirrored[1]]])
-    prior = np.concatenate([expected_tau, np.asarray(expected_amplitudes, dtype=np.float64)])
-    prior_sigma = np.concatenate([np.asarray(tau_sigmas, dtype=np.float64), np.asarray(amplitude_sigmas, dtype=np.float64)])
-    tau, sigma, fit = _fit_merged(np.ascontiguousarray(samples, dtype=np.float64), float(first), starts, prior, prior_sigma,
-                                  float(noise), float(bandwidth))
-    return tau, sigma, float(fit[0]), float(fit[1])
+    rirs: NDArray[np.float64], rows: NDArray[np.int64], expected_tau: NDArray[np.float64], tau_sigmas: NDArray[np.float64],
+    expected_amplitudes: NDArray[np.float64], amplitude_sigmas: NDArray[np.float64], noise: NDArray[np.float64],
+    bandwidth: float, merged_tau: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """P pairs of pulses A_i sinc(B (k - tau_i)), each fitted to its row of `rirs` (M, N) where
+    one pulse was fitted at `merged_tau` (P,), each pulse drawn towards where it is expected
+    (`expected_tau` +- `tau_sigmas`, `expected_amplitudes` +- `amplitude_sigmas`, all (P, 2)):
+    Gauss-Newton on the residual of the samples from HALF_WIDTH before the earlier to
+    HALF_WIDTH after the later expected pulse, in units of `noise` (P,), and on those priors;
+    started from the expected delays and from each with the other mirrored about `merged_tau`
+    (one pulse fitted to two lies between them, nearer the stronger), the best fit kept.
+
+    Returns the delays and their standard deviations (P, 2), the samples' chi-square and the
+    priors' (P,), and how many samples were fitted (P,; 0 where they run off the response:
+    chi-squares inf)."""
+    return _fit_merged_pairs(
+        np.ascontiguousarray(rirs, dtype=np.float64), np.asarray(rows, dtype=np.int64),
+        np.ascontiguousarray(expected_tau, dtype=np.float64), np.ascontiguousarray(tau_sigmas, dtype=np.float64),
+        np.ascontiguousarray(expected_amplitudes, dtype=np.float64), np.ascontiguousarray(amplitude_sigmas, dtype=np.float64),
+        np.asarray(noise, dtype=np.float64), float(bandwidth), np.asarray(merged_tau, dtype=np.float64),
+    )
+
+
+@njit(cache=True)
+def _fit_merged_pairs(rirs, rows, expected_tau, tau_sigmas, expected_amplitudes, amplitude_sigmas, noise, bandwidth, merged_tau):
+    n_pairs = rows.size
+    tau, sigma = expected_tau.copy(), np.full((n_pairs, 2), np.inf)
+    data, priors, counts = np.full(n_pairs, np.inf), np.full(n_pairs, np.inf), np.zeros(n_pairs, dtype=np.int64)
+    starts, prior, prior_sigma = np.empty((3, 2)), np.empty(4), np.empty(4)
+    for p in range(n_pairs):
+        first = int(np.rint(min(expected_tau[p, 0], expected_tau[p, 1]))) - HALF_WIDTH
+        last = int(np.rint(max(expected_tau[p, 0], expected_tau[p, 1]))) + HALF_WIDTH
+        if first < 0 or last >= rirs.shape[1]:
+            continue
+        for i in range(2):
+            prior[i], prior[2 + i] = expected_tau[p, i], expected_amplitudes[p, i]
+            prior_sigma[i], prior_sigma[2 + i] = tau_sigmas[p, i], amplitude_sigmas[p, i]
+            starts[0, i] = expected_tau[p, i]
+        starts[1, 0], starts[1, 1] = 2.0 * merged_tau[p] - expected_tau[p, 1], expected_tau[p, 1]
+        starts[2, 0], starts[2, 1] = expected_tau[p, 0], 2.0 * merged_tau[p] - expected_tau[p, 0]
+        best_tau, best_sigma, best_fit = _fit_merged(rirs[rows[p], first : last + 1], float(first), starts, prior,
+                                                     prior_sigma, noise[p], bandwidth)
+        tau[p, 0], tau[p, 1], sigma[p, 0], sigma[p, 1] = best_tau[0], best_tau[1], best_sigma[0], best_sigma[1]
+        data[p], priors[p], counts[p] = best_fit[0], best_fit[1], last - first + 1
+    return tau, sigma, data, priors, counts
 
 
 @njit(cache=True)
 def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
+    """`fit_merged_pulses` for one pair: from each row of `starts` (the two delays; the
+    amplitudes start at their priors), the fit of least total chi-square: its delays, their
+    standard deviations, and its samples' and priors' chi-squares."""
     n = samples.size
     best_tau, best_sigma, best_fit, best_total = prior[:2].copy(), np.full(2, np.inf), np.full(2, np.inf), np.inf
     information, gradient, inverse = np.zeros((4, 4)), np.zeros(4), np.zeros((4, 4))

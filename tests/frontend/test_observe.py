@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from frontend import observe_walls
+from frontend import observe_recording, observe_walls
 from frontend.array import DEFAULT_ARRAY
 from frontend.errors import AcousticSlamError
 from frontend.grouping import group_consistent
@@ -16,6 +16,7 @@ from frontend.settings import FrontendSettings
 from frontend.peaks import RELATIVE_FLOOR
 from frontend.mls import deconvolve
 from sim import Pose, ShoeboxRoom, record, room_response, transducers
+from sim.recording import fold_to_period
 
 from .conftest import FS, MLS15, C, images_in_robot_frame, match, measured_rirs, true_walls
 
@@ -169,6 +170,50 @@ def test_two_equidistant_walls_are_both_resolved_or_neither_reported():
         for wall in (1, 3):
             if wall in seen:
                 assert seen[wall][0] < 0.05 and abs(seen[wall][1]) < 1e-3
+
+
+def _merged_in_one_channel(rng):
+    """A random box and pose with the walls x = 0 and y = 0 within a centimetre as far away,
+    their echoes within 1.5 samples of each other at one microphone and more than 4 apart at
+    the other three: one peak of one channel holds both."""
+    while True:
+        dims = np.array([rng.uniform(4.0, 9.0), rng.uniform(4.0, 9.0), rng.uniform(2.5, 4.0)])
+        distance = rng.uniform(1.0, 2.5)
+        pose = Pose(distance, distance + rng.uniform(-0.01, 0.01), rng.uniform(0.8, dims[2] - 0.8), rng.uniform(-np.pi, np.pi))
+        body = transducers(pose)
+        planes = ShoeboxRoom(dims).planes
+        images = body.source[None] - 2.0 * (body.source @ planes[:, :3].T + planes[:, 3])[:, None] * planes[:, :3]
+        arrivals = np.linalg.norm(body.microphones[:, None] - images[None], axis=2) * FS / C
+        gap = np.abs(arrivals[:, 0] - arrivals[:, 2])
+        if np.sum(gap < 1.5) == 1 and np.all(gap[gap >= 1.5] > 4.0):
+            return dims, pose, body
+
+
+def test_two_walls_one_microphone_hears_as_one_peak_are_both_heard():
+    """Two walls nearly as far away, through a 300-8000 Hz chain, in pyroomacoustics' image
+    sources (order 3): one microphone hears their echoes as one peak. The other three put each
+    echo there; the peak, fitted as those two pulses, times both (`grouping.MergedCheck`). In
+    ten random cases 17 of the 20 walls are heard usable (11 before the pairs were resolved),
+    and 3 usable observations are of no image source up to order 3 (8 before)."""
+    from sim.engines import HybridEngine, transducer_band
+    from slam.phantoms import explained_as_image
+
+    rng = np.random.default_rng(7)
+    heard, invented = 0, 0
+    for _ in range(10):
+        dims, pose, body = _merged_in_one_channel(rng)
+        rirs = HybridEngine(tuple(dims), 0.2, 0.1, rays=0).rirs(body.source, body.microphones, FS, C, None, rng)
+        rirs = transducer_band(rirs, FS, (300.0, 8000.0))
+        recording = record(fold_to_period(rirs, MLS15.size), MLS15, snr_db=30.0, rng=rng)
+        usable = [o for o in observe_recording(recording, MLS15) if o.first_order_confidence >= 0.5]
+        normals, offsets = true_walls(ShoeboxRoom(dims), pose)
+        matched = [match(o, normals, offsets) for o in usable]
+        heard += sum(any(w == wall and a < 5.0 and abs(d) < 0.1 for w, a, d in matched) for wall in (0, 2))
+        invented += sum(not (a < 5.0 and abs(d) < 0.1) and not explained_as_image(
+            pose.position + pose.rotation @ o.virtual_source, body.source, ShoeboxRoom(dims).planes, 0.1, max_order=3)
+            for o, (_, a, d) in zip(usable, matched))
+    assert heard >= 16
+    assert invented <= 4
 
 
 def test_floor_and_ceiling_at_half_height_are_both_observed():
