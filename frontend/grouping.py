@@ -54,7 +54,8 @@ BENT_SIGMA_SAMPLES = 1.0
 MERGE_REACH_SAMPLES = 2.0
 #: ... or this many standard deviations of where the other three channels put it.
 MERGE_SIGMAS = 3.0
-#: Timing spread (samples) of the channel a merged pair's groups are located without.
+#: Timing spread (samples) of the merged peak's channel while the other three channels locate
+#: each of a pair's two echoes (and say where it arrives there).
 SET_ASIDE_SIGMA_SAMPLES = 1e3
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
@@ -115,15 +116,15 @@ class Groups:
         Which peak of each channel's list the arrival is.
     located : Located
         The virtual source of each group, as localized while grouping.
-    set_aside : (G, M) bool array
-        The channel a group was located without: its peak holds this echo merged with another
-        group's (see `group_consistent`'s `merged_check`).
+    resolved : (G, M) bool array
+        The channel whose peak held this group's echo merged with another group's, its time
+        there resolved from that peak (see `group_consistent`'s `merged_check`).
     """
 
     delays_samples: NDArray[np.float64]
     peak_index: NDArray[np.int64]
     located: Located
-    set_aside: NDArray[np.bool_]
+    resolved: NDArray[np.bool_]
 
     def __len__(self) -> int:
         return int(self.delays_samples.shape[0])
@@ -160,12 +161,13 @@ def group_consistent(
         Peaks whose pulse fit an unresolved arrival bent: a group with one such peak is
         located from its other three channels.
     merged_check : MergedCheck, optional
-        Whether one peak of a channel holds two echoes arriving at given times with given
-        amplitudes (the response itself tells). With it, two combinations of peaks left over
-        that share a peak of one channel, each put by its other three channels within
-        MERGE_REACH_SAMPLES of it and on either side of it, become two groups, each located
-        from its other three channels, where the check accepts that peak as their two
-        echoes merged: two walls nearly as far away, seen by one microphone at one time.
+        Resolves one peak of a channel into two echoes expected there (the response itself
+        tells). With it, two combinations of peaks that share a peak of one channel, each put
+        near it by its other three channels, become two groups where the check resolves that
+        peak into their two echoes: two walls nearly as far away, heard by one microphone at
+        one time. Each is located again with its time there. (Each combination is a group
+        already or of peaks no group holds but one made of the two's peaks alone, a chimera
+        of the two, which they replace.)
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
@@ -258,11 +260,9 @@ def _with_merged_pairs(
     inconsistency: NDArray[np.float64], gradient: NDArray[np.float64], strengths: Sequence[NDArray[np.float64]],
     microphones: NDArray[np.float64], samples_per_metre: float, merged_check: MergedCheck,
 ) -> Groups:
-    """`groups` with the merged pairs found among the combinations `index` (C, 4), given each
-    one's `linear_inconsistency` (samples): two combinations sharing one peak, each either a
-    group already or of peaks no group holds, are each put by their other three channels near
-    it; `merged_check` resolves the peak into their two echoes; both are located again with
-    their times there."""
+    """`groups` with the merged pairs (see `group_consistent`) found among the combinations
+    `index` (C, 4), given each one's `linear_inconsistency` (samples). `holder` keeps one group
+    per peak: where two share a merged peak, the later one."""
     n_channels = index.shape[1]
     n_peaks = max(len(strength) for strength in strengths)
     holder = np.full((n_channels, n_peaks), -1)
@@ -321,8 +321,8 @@ def _with_merged_pairs(
     chosen = pairs[accepted][:, :2].reshape(-1)
     again = locate(result_times[chosen] / samples_per_metre, microphones, result_sigmas[chosen] / samples_per_metre)
     keep = np.setdiff1d(np.arange(len(groups)), np.array(sorted(dropped), dtype=np.int64))
-    set_aside = np.zeros((chosen.size, n_channels), dtype=bool)
-    set_aside[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = True
+    resolved = np.zeros((chosen.size, n_channels), dtype=bool)
+    resolved[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = True
     all_times = np.concatenate([groups.delays_samples[keep], result_times[chosen]])
     order = np.argsort(all_times.mean(axis=1), kind="stable")
     return Groups(
@@ -333,7 +333,7 @@ def _with_merged_pairs(
             np.concatenate([groups.located.covariances[keep], again.covariances])[order],
             np.concatenate([groups.located.chi2[keep], again.chi2])[order],
         ),
-        np.concatenate([groups.set_aside[keep], set_aside])[order],
+        np.concatenate([groups.resolved[keep], resolved])[order],
     )
 
 
@@ -343,10 +343,9 @@ def _pair_trials(index, inconsistency, gradient, sigmas, holder, group_peaks, lo
     put near it by their other three channels (to first order, the `linear_inconsistency`
     over its gradient: within MERGE_REACH_SAMPLES and MERGE_SIGMAS of the spread the other
     three channels' `sigmas` give it), whose amplitudes x paths (`log_strength`, per channel
-    and peak) agree within
-    `max_spread` (of the log; noise aside: a looser test let more chance pairs through); apart in every other channel; their peaks free or held by one
-    of them or by a group made of their peaks alone. And which group each combination is (-1:
-    none)."""
+    and peak) agree within `max_spread` of the log, noise aside (a looser test let more chance
+    pairs through); apart in every other channel; their peaks free or held by one of them or
+    by a group made of their peaks alone. And which group each combination is (-1: none)."""
     n_combinations, n_channels = index.shape
     is_group = np.full(n_combinations, -1)
     for c in range(n_combinations):
@@ -507,5 +506,5 @@ def _empty_groups(n_channels: int) -> Groups:
         delays_samples=np.zeros((0, n_channels)),
         peak_index=np.zeros((0, n_channels), dtype=np.int64),
         located=Located(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)),
-        set_aside=np.zeros((0, n_channels), dtype=bool),
+        resolved=np.zeros((0, n_channels), dtype=bool),
     )
