@@ -12,6 +12,7 @@ so every echo comes out as the pulse the frontend models, at its own time.
 from __future__ import annotations
 
 import numpy as np
+import scipy.fft
 from numpy.typing import NDArray
 
 #: The direct sound is taken this many samples before and after its arrival, the end tapered.
@@ -28,9 +29,10 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> t
     bandwidth B (as a fraction of the Nyquist band), given each channel's direct-sound delay
     (samples)."""
     m, n = rirs.shape
-    spectra = np.fft.rfft(rirs, axis=1)
+    # in single precision, as the deconvolution (`frontend.mls.deconvolve`)
+    spectra = scipy.fft.rfft(rirs.astype(np.float32), axis=1)
     frequency = np.fft.rfftfreq(n)  # cycles per sample, 0 .. 0.5
-    window = np.zeros((m, n))
+    window = np.zeros((m, n), dtype=np.float32)
     taper = np.hanning(2 * AFTER_SAMPLES)[AFTER_SAMPLES:]
     for channel, delay in enumerate(direct_delays):
         start = max(int(np.floor(delay)) - BEFORE_SAMPLES, 0)
@@ -39,16 +41,15 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> t
         tail = stop - (int(np.floor(delay)))
         shape[-tail:] = taper[:tail]
         window[channel, start:stop] = rirs[channel, start:stop] * shape
-    direct = np.fft.rfft(window, axis=1)
+    direct = scipy.fft.rfft(window, axis=1)
     power = np.abs(direct) ** 2
     mean_power = np.mean(power, axis=0)
     passes = mean_power >= PASSBAND_FRACTION**2 * mean_power.max()
     top = float(frequency[np.flatnonzero(passes)[-1]])
     bandwidth = min(2.0 * top, 1.0)
-    out = np.empty_like(rirs)
-    for channel, delay in enumerate(direct_delays):
-        amplitude = np.abs(direct[channel]).max()
-        target = np.where(frequency <= top, amplitude, 0.0) * np.exp(-2j * np.pi * frequency * delay) / bandwidth
-        gain = target * np.conj(direct[channel]) / (power[channel] + REGULARIZATION * power[channel].max())
-        out[channel] = np.fft.irfft(spectra[channel] * gain, n)
+    amplitude = np.sqrt(power.max(axis=1, keepdims=True))
+    delays = np.asarray(direct_delays, dtype=np.float64)[:, None]
+    target = np.where(frequency <= top, 1.0, 0.0) * amplitude * np.exp(-2j * np.pi * frequency * delays) / bandwidth
+    gain = target * np.conj(direct) / (power + REGULARIZATION * power.max(axis=1, keepdims=True))
+    out = scipy.fft.irfft(spectra * gain.astype(np.complex64), n, axis=1).astype(np.float64)
     return out, bandwidth

@@ -117,7 +117,8 @@ def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | 
     rir_samples : int, optional
         Return only the response's first `rir_samples` samples (refused if more than N). They
         are computed as a linear correlation at a fast FFT length (N = 2^m - 1 factors badly:
-        32767 = 7 * 31 * 151), which for rir_samples <= N / 4 costs about half the full one.
+        32767 = 7 * 31 * 151), which for rir_samples <= N / 4 costs about half the full one,
+        and in single precision (to 1e-7 of the peak), which halves that again.
 
     Returns
     -------
@@ -129,20 +130,24 @@ def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | 
         return np.fft.irfft(np.fft.rfft(y, axis=-1) * _inverse_filter(s.tobytes()), n=s.size, axis=-1)
     # z[k] = sum_n y[n] s[(n - k) mod N] for k < K is sum_n y[n] e[n + K - 1 - k] with e the
     # sequence extended K - 1 samples back periodically; no wrap-around at FFT length >= N + K - 1.
+    # In single precision: its rounding, some 1e-7 of the peak, lies 70 dB under the noise of a
+    # 30 dB recording after the MLS's 45 dB of gain, and it takes half the time.
     length, extended_spectrum = _extended_filter(s.tobytes(), rir_samples)
-    correlation = np.fft.irfft(np.conj(np.fft.rfft(y, n=length, axis=-1)) * extended_spectrum, n=length, axis=-1)
-    z = correlation[:, rir_samples - 1 :: -1]
+    spectrum = scipy.fft.rfft(y.astype(np.float32), n=length, axis=-1)
+    correlation = scipy.fft.irfft(np.conj(spectrum) * extended_spectrum, n=length, axis=-1)
+    z = correlation[:, rir_samples - 1 :: -1].astype(np.float64)
     total = y.sum(axis=-1, keepdims=True) * s.sum()  # sum of z over all N lags
     return (z + total) / (s.size + 1)
 
 
 @functools.lru_cache(maxsize=8)
-def _extended_filter(sequence_bytes: bytes, rir_samples: int) -> tuple[int, NDArray[np.complex128]]:
-    """FFT length and spectrum of the sequence extended `rir_samples - 1` samples back."""
+def _extended_filter(sequence_bytes: bytes, rir_samples: int) -> tuple[int, NDArray[np.complex64]]:
+    """FFT length and spectrum (single precision) of the sequence extended `rir_samples - 1`
+    samples back."""
     s = np.frombuffer(sequence_bytes, dtype=np.float64)
     extended = np.concatenate([s[s.size - (rir_samples - 1) :], s]) if rir_samples > 1 else s
     length = scipy.fft.next_fast_len(s.size + rir_samples - 1, real=True)
-    spectrum = np.fft.rfft(extended, n=length)
+    spectrum = np.fft.rfft(extended, n=length).astype(np.complex64)
     spectrum.setflags(write=False)
     return length, spectrum
 

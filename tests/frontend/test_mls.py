@@ -56,11 +56,15 @@ def test_fft_and_hadamard_deconvolutions_agree_and_recover_the_rir(order):
 
 @pytest.mark.parametrize("rir_samples", [1, 300, 8192, 32766])
 def test_the_first_samples_alone_equal_the_full_deconvolution(rir_samples):
+    """(computed in single precision: to 1e-6 of the largest sample, here of a response as
+    loud as its noise, where a room's would be 75 dB above it)"""
     rng = np.random.default_rng(rir_samples)
     sequence = mls(15)
     recording = rng.standard_normal((4, sequence.size))
     full = deconvolve_hadamard(recording, sequence)
-    np.testing.assert_allclose(deconvolve(recording, sequence, rir_samples=rir_samples), full[:, :rir_samples], rtol=0, atol=1e-9)
+    first = deconvolve(recording, sequence, rir_samples=rir_samples)
+    assert first.dtype == np.float64
+    np.testing.assert_allclose(first, full[:, :rir_samples], rtol=0, atol=1e-6 * np.abs(full).max())
     assert deconvolve_hadamard(recording, sequence, rir_samples=rir_samples).shape == (4, rir_samples)
 
 
