@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
-from frontend.grouping import AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
+from frontend.grouping import AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
 from frontend.images import explained_as_image, partner_images
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve
@@ -352,13 +352,18 @@ class _MergedEchoes:
         floor = np.array([self.floors[ch][peak] for ch, peak in zip(channels, peaks)])
         floor = np.maximum(floor, self.misfit * amplitudes.max(axis=1) / self.misfit_sigmas)
         merged = np.array([self.delays[ch][peak] for ch, peak in zip(channels, peaks)]) + self.latency
-        tau, spread, data, prior, samples = fit_merged_pulses(
+        tau, spread, fitted, data, prior, samples = fit_merged_pulses(
             self.responses, channels, arrivals + self.latency, np.maximum(arrival_sigmas, self.timing_floor), amplitudes,
             (AMPLITUDE_SPREAD - 1.0) * amplitudes, floor, self.bandwidth, merged,
         )
         # the residual an unbent pulse may leave on its 5 samples, pro rata
         allowed = self.misfit_sigmas**2 * np.maximum(samples, 1) / (2 * HALF_WIDTH + 1)
         misfit = np.maximum(data / allowed, prior / self.chi2_gate)
+        # the two together as strong as their other channels say (each alone is ill told apart
+        # from the other where they nearly coincide), as a group's channels must agree
+        total, expected = fitted.sum(axis=1), amplitudes.sum(axis=1)
+        agree = np.log(AMPLITUDE_SPREAD) + AMPLITUDE_SIGMAS * floor / expected
+        misfit[np.abs(np.log(np.maximum(total, 1e-300) / expected)) > agree] = np.inf
         # two arrivals so far apart would have shown as two peaks
         misfit[np.abs(tau[:, 1] - tau[:, 0]) > MERGED_SEPARATION / self.bandwidth] = np.inf
         return tau - self.latency, np.hypot(spread, self.timing_floor), misfit

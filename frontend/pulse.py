@@ -352,7 +352,8 @@ def fit_merged_pulses(
     rirs: NDArray[np.float64], rows: NDArray[np.int64], expected_tau: NDArray[np.float64], tau_sigmas: NDArray[np.float64],
     expected_amplitudes: NDArray[np.float64], amplitude_sigmas: NDArray[np.float64], noise: NDArray[np.float64],
     bandwidth: float, merged_tau: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+           NDArray[np.int64]]:
     """P pairs of pulses A_i sinc(B (k - tau_i)), each fitted to its row of `rirs` (M, N) where
     one pulse was fitted at `merged_tau` (P,), each pulse drawn towards where it is expected
     (`expected_tau` +- `tau_sigmas`, `expected_amplitudes` +- `amplitude_sigmas`, all (P, 2)):
@@ -361,9 +362,9 @@ def fit_merged_pulses(
     started from the expected delays and from each with the other mirrored about `merged_tau`
     (one pulse fitted to two lies between them, nearer the stronger), the best fit kept.
 
-    Returns the delays and their standard deviations (P, 2), the samples' chi-square and the
-    priors' (P,), and how many samples were fitted (P,; 0 where they run off the response:
-    chi-squares inf)."""
+    Returns the delays, their standard deviations and the amplitudes (P, 2), the samples'
+    chi-square and the priors' (P,), and how many samples were fitted (P,; 0 where they run off
+    the response: chi-squares inf)."""
     return _fit_merged_pairs(
         np.ascontiguousarray(rirs, dtype=np.float64), np.asarray(rows, dtype=np.int64),
         np.ascontiguousarray(expected_tau, dtype=np.float64), np.ascontiguousarray(tau_sigmas, dtype=np.float64),
@@ -375,7 +376,7 @@ def fit_merged_pulses(
 @njit(cache=True)
 def _fit_merged_pairs(rirs, rows, expected_tau, tau_sigmas, expected_amplitudes, amplitude_sigmas, noise, bandwidth, merged_tau):
     n_pairs = rows.size
-    tau, sigma = expected_tau.copy(), np.full((n_pairs, 2), np.inf)
+    tau, sigma, amplitude = expected_tau.copy(), np.full((n_pairs, 2), np.inf), np.zeros((n_pairs, 2))
     data, priors, counts = np.full(n_pairs, np.inf), np.full(n_pairs, np.inf), np.zeros(n_pairs, dtype=np.int64)
     starts, prior, prior_sigma = np.empty((3, 2)), np.empty(4), np.empty(4)
     for p in range(n_pairs):
@@ -389,20 +390,21 @@ def _fit_merged_pairs(rirs, rows, expected_tau, tau_sigmas, expected_amplitudes,
             starts[0, i] = expected_tau[p, i]
         starts[1, 0], starts[1, 1] = 2.0 * merged_tau[p] - expected_tau[p, 1], expected_tau[p, 1]
         starts[2, 0], starts[2, 1] = expected_tau[p, 0], 2.0 * merged_tau[p] - expected_tau[p, 0]
-        best_tau, best_sigma, best_fit = _fit_merged(rirs[rows[p], first : last + 1], float(first), starts, prior,
-                                                     prior_sigma, noise[p], bandwidth)
-        tau[p, 0], tau[p, 1], sigma[p, 0], sigma[p, 1] = best_tau[0], best_tau[1], best_sigma[0], best_sigma[1]
+        best, best_sigma, best_fit = _fit_merged(rirs[rows[p], first : last + 1], float(first), starts, prior, prior_sigma,
+                                                 noise[p], bandwidth)
+        tau[p, 0], tau[p, 1], sigma[p, 0], sigma[p, 1] = best[0], best[1], best_sigma[0], best_sigma[1]
+        amplitude[p, 0], amplitude[p, 1] = best[2], best[3]
         data[p], priors[p], counts[p] = best_fit[0], best_fit[1], last - first + 1
-    return tau, sigma, data, priors, counts
+    return tau, sigma, amplitude, data, priors, counts
 
 
 @njit(cache=True)
 def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
     """`fit_merged_pulses` for one pair: from each row of `starts` (the two delays; the
-    amplitudes start at their priors), the fit of least total chi-square: its delays, their
-    standard deviations, and its samples' and priors' chi-squares."""
+    amplitudes start at their priors), the fit of least total chi-square: its delays and
+    amplitudes, the delays' standard deviations, and its samples' and priors' chi-squares."""
     n = samples.size
-    best_tau, best_sigma, best_fit, best_total = prior[:2].copy(), np.full(2, np.inf), np.full(2, np.inf), np.inf
+    best, best_sigma, best_fit, best_total = prior.copy(), np.full(2, np.inf), np.full(2, np.inf), np.inf
     information, gradient, inverse = np.zeros((4, 4)), np.zeros(4), np.zeros((4, 4))
     row = np.zeros(4)
     for s in range(starts.shape[0]):
@@ -442,10 +444,10 @@ def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
                 parameters[a] += step
         if data + priors < best_total:
             best_total = data + priors
-            best_tau[0], best_tau[1] = parameters[0], parameters[1]
+            best[:] = parameters
             best_sigma[0], best_sigma[1] = np.sqrt(max(inverse[0, 0], 0.0)), np.sqrt(max(inverse[1, 1], 0.0))
             best_fit[0], best_fit[1] = data, priors
-    return best_tau, best_sigma, best_fit
+    return best, best_sigma, best_fit
 
 
 @njit(cache=True)

@@ -205,7 +205,7 @@ def test_two_merged_pulses_are_resolved_where_one_is_known_from_elsewhere(seed):
         samples = np.sinc(bandwidth * (k[:, None] - tau[None, :])) @ amplitude + noise * rng.standard_normal(k.size)
         merged = tau @ amplitude / amplitude.sum()
         expected = np.array([tau[0] + 0.03 * rng.standard_normal(), tau[1] + rng.choice([-0.5, 0.5])])
-        found, spread, _, _, fitted = fit_merged_pulses(samples[None, :], np.array([0]), (expected - 90)[None],
+        found, spread, _, _, _, fitted = fit_merged_pulses(samples[None, :], np.array([0]), (expected - 90)[None],
                                                         np.array([[0.03, 0.6]]), amplitude[None] * 1.1, 0.25 * amplitude[None],
                                                         np.array([noise]), bandwidth, np.array([merged - 90]))
         found, spread = found[0] + 90, spread[0]
