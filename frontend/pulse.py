@@ -112,7 +112,8 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
     apart. Every centre must lie at least HALF_WIDTH + 1 samples inside the RIR.
     """
     start = np.asarray(initial_tau, dtype=np.float64)
-    per_pulse = np.ascontiguousarray(np.broadcast_to(np.asarray(bandwidth, dtype=np.float64), start.shape))
+    # a copy: writable and contiguous whatever was given, so that one compiled kernel serves
+    per_pulse = np.array(np.broadcast_to(np.asarray(bandwidth, dtype=np.float64), start.shape))
     return _fit_isolated_kernel(rir, start, per_pulse)
 
 
@@ -366,10 +367,10 @@ def fit_merged_pulses(
     chi-square and the priors' (P,), and how many samples were fitted (P,; 0 where they run off
     the response: chi-squares inf)."""
     return _fit_merged_pairs(
-        np.ascontiguousarray(rirs, dtype=np.float64), np.asarray(rows, dtype=np.int64),
+        np.ascontiguousarray(rirs, dtype=np.float64), np.ascontiguousarray(rows, dtype=np.int64),
         np.ascontiguousarray(expected_tau, dtype=np.float64), np.ascontiguousarray(tau_sigmas, dtype=np.float64),
         np.ascontiguousarray(expected_amplitudes, dtype=np.float64), np.ascontiguousarray(amplitude_sigmas, dtype=np.float64),
-        np.asarray(noise, dtype=np.float64), float(bandwidth), np.asarray(merged_tau, dtype=np.float64),
+        np.ascontiguousarray(noise, dtype=np.float64), float(bandwidth), np.ascontiguousarray(merged_tau, dtype=np.float64),
     )
 
 
