@@ -219,6 +219,7 @@ def group_consistent(
     # peak with a true group ranks above it about as often as below
     passed = passed[np.lexsort((located.chi2[passed] + amplitude_chi2, np.any(merged[passed], axis=1)))]
     order = _hand_out(passed, index, echoes.astype(np.int64), padded.shape[1])
+    order = _with_one_more_where_possible(order, passed, index, padded.shape[1])
     order = order[np.argsort(times[order].mean(axis=1))] if order.size else order
     result = Located(located.positions[order], located.covariances[order], located.chi2[order])
     chosen_bent = np.zeros_like(merged[order]) if bent is None else np.stack(
@@ -412,6 +413,45 @@ def _only_own_groups(first, second, first_group, second_group, holder, group_pea
                 if group_peaks[g, other] != first[other] and group_peaks[g, other] != second[other]:
                     return False
     return True
+
+
+@njit(cache=True)
+def _with_one_more_where_possible(chosen, candidates, index, n_peaks):
+    """The `chosen` groups, and each of the other `candidates` (in the order tried) whose peaks
+    are free but one, which a chosen group holds, where that group can give it up for another
+    candidate that differs from it in that channel only and holds a free peak there: then both
+    are kept. (A chance combination that took one echo's peak of another group fits the ranges
+    as well as the source's own, one degree of freedom; the peaks are best explained each once.)"""
+    n_channels = index.shape[1]
+    holder = np.full((n_channels, n_peaks), -1)
+    out = list(chosen)
+    for i in range(len(out)):
+        for ch in range(n_channels):
+            holder[ch, index[out[i], ch]] = i
+    for r in candidates:
+        held, channel, clash = 0, -1, -1
+        for ch in range(n_channels):
+            if holder[ch, index[r, ch]] >= 0:
+                held += 1
+                channel, clash = ch, holder[ch, index[r, ch]]
+        if held != 1:
+            continue
+        g = out[clash]
+        for q in candidates:
+            if holder[channel, index[q, channel]] >= 0 or index[q, channel] == index[r, channel]:
+                continue
+            same = True
+            for other in range(n_channels):
+                same = same and (other == channel or index[q, other] == index[g, other])
+            if same:
+                holder[channel, index[g, channel]] = -1
+                out[clash] = q
+                holder[channel, index[q, channel]] = clash
+                out.append(r)
+                for ch in range(n_channels):
+                    holder[ch, index[r, ch]] = len(out) - 1
+                break
+    return np.array(out, dtype=np.int64)
 
 
 @njit(cache=True)
