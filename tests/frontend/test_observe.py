@@ -216,6 +216,22 @@ def test_two_walls_one_microphone_hears_as_one_peak_are_both_heard():
     assert invented <= 4
 
 
+def test_a_chance_group_gives_up_a_walls_peak_where_it_can_take_a_free_one():
+    """Seed 3, pose 29 of the hybrid band-limited benchmark, by hand: the floor's echo is
+    peaks (2, 1, 1, 1) of the four channels and the ceiling's (1, 2, 2, 2); the floor's first
+    three with the ceiling's fourth fit the ranges as well (chi-square 0.01) and were chosen
+    first, so the ceiling's group could not be. The chance group gives up the ceiling's peak
+    for the floor's own, and both walls are kept."""
+    from frontend.grouping import _with_one_more_where_possible
+
+    index = np.array([[2, 1, 1, 2], [2, 1, 1, 1], [1, 2, 2, 2], [0, 0, 0, 0]])
+    candidates = np.array([0, 3, 1, 2])  # in the order tried: the chance group first
+    kept = _with_one_more_where_possible(np.array([0, 3]), candidates, index, 3)
+    assert sorted(kept.tolist()) == [1, 2, 3]
+    # where no free peak is there to take, nothing changes
+    assert sorted(_with_one_more_where_possible(np.array([0, 3]), np.array([0, 3, 2]), index, 3).tolist()) == [0, 3]
+
+
 def test_floor_and_ceiling_at_half_height_are_both_observed():
     room = ShoeboxRoom([10.0, 10.0, 10.0])
     pose = Pose(1.5, 1.5, 5.0, 0.0)
