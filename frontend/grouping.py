@@ -296,10 +296,17 @@ def _with_merged_pairs(
     near = np.all(np.abs(arrivals - merged_at[:, None]) <= MERGE_REACH_SAMPLES + MERGE_SIGMAS * arrival_sigmas, axis=1)
     resolved_times, resolved_sigmas, misfit = merged_check(pairs[:, 2], merged_peak, arrivals, arrival_sigmas, amplitudes)
     misfit = np.where(near, misfit, np.inf)
-    # a peak that several pairs could be is none of them surely: the tail's dense peaks
+    # a peak that pairs of different peaks could be is none of them surely (the tail's dense
+    # peaks); of pairs of the same peaks, assigned otherwise, the best fit is kept
     passing = np.flatnonzero(misfit <= 1.0)
-    _, which, counts = np.unique(pairs[passing, 2] * n_peaks + merged_peak[passing], return_inverse=True, return_counts=True)
-    misfit[passing[counts[which] > 1]] = np.inf
+    peak_sets: dict[int, set[tuple[tuple[int, ...], ...]]] = {}
+    for p in passing:
+        a, b, k = pairs[p]
+        peaks = tuple(tuple(sorted({int(index[a, ch]), int(index[b, ch])})) for ch in range(n_channels))
+        peak_sets.setdefault(int(k * n_peaks + merged_peak[p]), set()).add(peaks)
+    for p in passing:
+        if len(peak_sets[int(pairs[p, 2] * n_peaks + merged_peak[p])]) > 1:
+            misfit[p] = np.inf
     result_times, result_sigmas = times.copy(), sigmas.copy()
     accepted: list[int] = []
     dropped: set[int] = set()
