@@ -242,7 +242,8 @@ def group_consistent(
     if merged_check is None or feasible is None:
         return groups
     strengths = [np.abs(a) * d for a, d in zip(amplitudes, delays_samples)]
-    return _with_merged_pairs(groups, *feasible, strengths, microphones, samples_per_metre, merged_check)
+    groups = _with_merged_pairs(groups, *feasible, strengths, microphones, samples_per_metre, merged_check)
+    return _with_shared_pairs(groups, *feasible[:3], strengths, microphones, samples_per_metre, merged_check, chi2_gate)
 
 
 class MergedCheck(Protocol):
@@ -343,6 +344,174 @@ def _with_merged_pairs(
         ),
         np.concatenate([groups.resolved[keep], resolved])[order],
     )
+
+
+#: Where two echoes share the peaks of two or three channels, each shared peak is resolved from
+#: expected arrivals this far (samples) either side of it, each known to SHARED_SIGMA_SAMPLES.
+SHARED_OFFSET_SAMPLES = 0.5
+SHARED_SIGMA_SAMPLES = 1.0
+#: ... and the best way round must fit the ranges better than any other by this much.
+SHARED_MARGIN_CHI2 = 9.0
+
+
+def _with_shared_pairs(
+    groups: Groups, index: NDArray[np.int64], times: NDArray[np.float64], sigmas: NDArray[np.float64],
+    strengths: Sequence[NDArray[np.float64]], microphones: NDArray[np.float64], samples_per_metre: float,
+    merged_check: MergedCheck, chi2_gate: float,
+) -> Groups:
+    """`groups` with the pairs of combinations among `index` (C, 4), of peaks no group holds,
+    that share the peaks of two or three channels (the floor and the ceiling nearly as far
+    away, heard by three microphones at one time): each shared peak as strong as the two
+    echoes together (their own channels' amplitude x path), resolved by `merged_check` into two
+    arrivals either way round; of the ways to hand those to the two echoes, the one whose two
+    groups fit the ranges best, where both pass the gate and every other way fits worse by
+    SHARED_MARGIN_CHI2."""
+    n_channels = index.shape[1]
+    n_peaks = max(len(strength) for strength in strengths)
+    held = np.zeros((n_channels, n_peaks), dtype=bool)
+    for ch in range(n_channels):
+        held[ch, groups.peak_index[:, ch]] = True
+    free = np.flatnonzero(~np.any(held[np.arange(n_channels)[None, :], index], axis=1))
+    if free.size < 2:
+        return groups
+    padded = np.zeros((n_channels, n_peaks))
+    for ch, strength in enumerate(strengths):
+        padded[ch, : strength.size] = strength
+    log_strength = np.log(np.maximum(padded, 1e-300))
+    pairs = _shared_pair_trials(np.ascontiguousarray(index[free]), log_strength, np.log(AMPLITUDE_SPREAD))
+    if pairs.shape[0] == 0:
+        return groups
+    pairs = free[pairs]
+    shared = index[pairs[:, 0]] == index[pairs[:, 1]]
+    # each echo's amplitude x path, from its own channels
+    member_strength = log_strength[np.arange(n_channels)[None, None, :], index[pairs]]  # (P, 2, M)
+    own_strength = np.exp(np.sum(np.where(shared[:, None, :], 0.0, member_strength), axis=2)
+                          / np.sum(~shared, axis=1)[:, None])
+    # every shared peak fitted as the two echoes, the first of them early and then late
+    rows = [(p, int(ch), order) for p in range(len(pairs)) for ch in np.flatnonzero(shared[p]) for order in (0, 1)]
+    channels = np.array([ch for _, ch, _ in rows], dtype=np.int64)
+    peaks = np.array([index[pairs[p, 0], ch] for p, ch, _ in rows], dtype=np.int64)
+    at = np.array([times[pairs[p, 0], ch] for p, ch, _ in rows])
+    arrivals = at[:, None] + np.array([-SHARED_OFFSET_SAMPLES, SHARED_OFFSET_SAMPLES])[None, :]
+    amplitudes = np.array([own_strength[p][::1 if order == 0 else -1] for p, _, order in rows]) / at[:, None]
+    resolved, spread, misfit = merged_check(channels, peaks, arrivals, np.full(arrivals.shape, SHARED_SIGMA_SAMPLES), amplitudes)
+    accepted, new_times, new_sigmas, new_resolved, members = [], [], [], [], []
+    used = held.copy()
+    fit_of = {(p, ch, order): r for r, (p, ch, order) in enumerate(rows)}
+    for p, (a, b) in enumerate(pairs):
+        channels_shared = np.flatnonzero(shared[p])
+        trials = []
+        for ways in range(2 ** channels_shared.size):
+            time_a, time_b = times[a].copy(), times[b].copy()
+            sigma_a, sigma_b = sigmas[a].copy(), sigmas[b].copy()
+            worst = 0.0
+            for bit, ch in enumerate(channels_shared):
+                order = (ways >> bit) & 1  # 0: a's echo the earlier
+                r = fit_of[(p, ch, order)]
+                worst = max(worst, misfit[r])
+                early, late = resolved[r], spread[r]
+                first, second = (0, 1) if order == 0 else (1, 0)
+                time_a[ch], time_b[ch] = early[first], early[second]
+                sigma_a[ch], sigma_b[ch] = late[first], late[second]
+            trials.append((worst, time_a, time_b, sigma_a, sigma_b))
+        both = np.array([np.concatenate([t[1], t[2]]) for t in trials]).reshape(-1, n_channels)
+        both_sigma = np.array([np.concatenate([t[3], t[4]]) for t in trials]).reshape(-1, n_channels)
+        located = locate(both / samples_per_metre, microphones, both_sigma / samples_per_metre)
+        chi2 = located.chi2.reshape(-1, 2)
+        fits = np.array([t[0] for t in trials])
+        total = np.where(fits <= 1.0, chi2.sum(axis=1), np.inf)
+        ranked = np.argsort(total)
+        w = int(ranked[0])
+        # the best way both groups pass the gate, and every other fits clearly worse
+        if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2):
+            continue
+        peaks_of_pair = np.concatenate([index[a], index[b]])
+        rows_of = np.tile(np.arange(n_channels), 2)
+        if np.any(used[rows_of, peaks_of_pair]):
+            continue
+        used[rows_of, peaks_of_pair] = True
+        accepted.append((located, 2 * w))
+        new_times.extend([both[2 * w], both[2 * w + 1]])
+        new_sigmas.extend([both_sigma[2 * w], both_sigma[2 * w + 1]])
+        new_resolved.extend([shared[p], shared[p]])
+        members.extend([a, b])
+    if not members:
+        return groups
+    positions = np.concatenate([loc.positions[w : w + 2] for loc, w in accepted])
+    covariances = np.concatenate([loc.covariances[w : w + 2] for loc, w in accepted])
+    chi2 = np.concatenate([loc.chi2[w : w + 2] for loc, w in accepted])
+    all_times = np.concatenate([groups.delays_samples, np.array(new_times)])
+    order = np.argsort(all_times.mean(axis=1), kind="stable")
+    return Groups(
+        all_times[order],
+        np.concatenate([groups.peak_index, index[np.array(members)]])[order],
+        Located(
+            np.concatenate([groups.located.positions, positions])[order],
+            np.concatenate([groups.located.covariances, covariances])[order],
+            np.concatenate([groups.located.chi2, chi2])[order],
+        ),
+        np.concatenate([groups.resolved, np.array(new_resolved)])[order],
+    )
+
+
+@njit(cache=True)
+def _shares_peaks_of_two(index, a, b, first, log_strength, max_spread):
+    """Whether combinations a and b share peaks in two or three channels, `first` the first
+    of them, and each shared peak is as strong as the two echoes together (see
+    `_shared_pair_trials`)."""
+    n_channels = index.shape[1]
+    n_shared = 0
+    for ch in range(n_channels):
+        if index[a, ch] == index[b, ch]:
+            if ch < first:
+                return False
+            n_shared += 1
+    if n_shared < 2 or n_shared == n_channels:
+        return False
+    own = np.zeros(2)
+    for which in range(2):
+        row = a if which == 0 else b
+        low, high, total, count = np.inf, -np.inf, 0.0, 0
+        for ch in range(n_channels):
+            if index[a, ch] != index[b, ch]:
+                value = log_strength[ch, index[row, ch]]
+                low, high, total, count = min(low, value), max(high, value), total + value, count + 1
+        if high - low > max_spread:
+            return False
+        own[which] = np.exp(total / count)
+    both = np.log(own[0] + own[1])
+    for ch in range(n_channels):
+        if index[a, ch] == index[b, ch] and abs(log_strength[ch, index[a, ch]] - both) > max_spread:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _shared_pair_trials(index, log_strength, max_spread):
+    """The pairs (a, b) of combinations (rows of `index`) that hold the same peaks in two or
+    three channels and differ in the others, where each shared peak is as strong as the two
+    echoes together: its amplitude x path (`log_strength`, per channel and peak) within
+    `max_spread` of the log of the sum of theirs, each echo's taken from its own channels (which
+    must agree within it). Pairs with their combinations in row order, (P, 2)."""
+    n_combinations, n_channels = index.shape
+    found = []
+    for first in range(n_channels):  # the first channel the two share
+        order = np.argsort(index[:, first], kind="mergesort")
+        start = 0
+        while start < n_combinations:
+            stop = start + 1
+            while stop < n_combinations and index[order[stop], first] == index[order[start], first]:
+                stop += 1
+            for i in range(start, stop):
+                for j in range(i + 1, stop):
+                    a, b = min(order[i], order[j]), max(order[i], order[j])
+                    if _shares_peaks_of_two(index, a, b, first, log_strength, max_spread):
+                        found.append((a, b))
+            start = stop
+    pairs = np.empty((len(found), 2), dtype=np.int64)
+    for p in range(len(found)):
+        pairs[p, 0], pairs[p, 1] = found[p]
+    return pairs
 
 
 @njit(cache=True)

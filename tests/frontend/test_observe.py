@@ -172,48 +172,76 @@ def test_two_equidistant_walls_are_both_resolved_or_neither_reported():
                 assert seen[wall][0] < 0.05 and abs(seen[wall][1]) < 1e-3
 
 
-def _merged_in_one_channel(rng):
-    """A random box and pose with the walls x = 0 and y = 0 within a centimetre as far away,
-    their echoes within 1.5 samples of each other at one microphone and more than 4 apart at
-    the other three: one peak of one channel holds both."""
+def _first_order_arrivals(dims, pose):
+    """(M, 6) arrival (samples) of each wall's first-order echo at each microphone."""
+    body = transducers(pose)
+    planes = ShoeboxRoom(dims).planes
+    images = body.source[None] - 2.0 * (body.source @ planes[:, :3].T + planes[:, 3])[:, None] * planes[:, :3]
+    return np.linalg.norm(body.microphones[:, None] - images[None], axis=2) * FS / C
+
+
+def _merged_in(channels, walls, rng, draw_pose):
+    """A random box (4-9 by 4-9 by 2.5-4 m) and pose from `draw_pose(rng, dims)` where the
+    echoes of the two `walls` arrive within 1.5 samples of each other at `channels`
+    microphones and more than 4 apart at the others: those peaks hold both."""
     while True:
         dims = np.array([rng.uniform(4.0, 9.0), rng.uniform(4.0, 9.0), rng.uniform(2.5, 4.0)])
-        distance = rng.uniform(1.0, 2.5)
-        pose = Pose(distance, distance + rng.uniform(-0.01, 0.01), rng.uniform(0.8, dims[2] - 0.8), rng.uniform(-np.pi, np.pi))
-        body = transducers(pose)
-        planes = ShoeboxRoom(dims).planes
-        images = body.source[None] - 2.0 * (body.source @ planes[:, :3].T + planes[:, 3])[:, None] * planes[:, :3]
-        arrivals = np.linalg.norm(body.microphones[:, None] - images[None], axis=2) * FS / C
-        gap = np.abs(arrivals[:, 0] - arrivals[:, 2])
-        if np.sum(gap < 1.5) == 1 and np.all(gap[gap >= 1.5] > 4.0):
-            return dims, pose, body
+        pose = draw_pose(rng, dims)
+        arrivals = _first_order_arrivals(dims, pose)
+        gap = np.abs(arrivals[:, walls[0]] - arrivals[:, walls[1]])
+        if np.sum(gap < 1.5) == channels and np.all(gap[gap >= 1.5] > 4.0):
+            return dims, pose
 
 
-def test_two_walls_one_microphone_hears_as_one_peak_are_both_heard():
-    """Two walls nearly as far away, through a 300-8000 Hz chain, in pyroomacoustics' image
-    sources (order 3): one microphone hears their echoes as one peak. The other three put each
-    echo there; the peak, fitted as those two pulses, times both (`grouping.MergedCheck`). In
-    ten random cases 17 of the 20 walls are heard usable (11 before the pairs were resolved),
-    and 3 usable observations are of no image source up to order 3 (8 before)."""
+def _heard_through_a_band(cases, walls, rng):
+    """How many of `walls` are heard usable over the `cases` (dims, pose), in pyroomacoustics'
+    image sources (order 3) through a 300-8000 Hz chain at 30 dB, and how many usable
+    observations are of no image source up to order 3."""
     from sim.engines import HybridEngine, transducer_band
     from slam.phantoms import explained_as_image
 
-    rng = np.random.default_rng(7)
     heard, invented = 0, 0
-    for _ in range(10):
-        dims, pose, body = _merged_in_one_channel(rng)
+    for dims, pose in cases:
+        body = transducers(pose)
         rirs = HybridEngine(tuple(dims), 0.2, 0.1, rays=0).rirs(body.source, body.microphones, FS, C, None, rng)
         rirs = transducer_band(rirs, FS, (300.0, 8000.0))
         recording = record(fold_to_period(rirs, MLS15.size), MLS15, snr_db=30.0, rng=rng)
         usable = [o for o in observe_recording(recording, MLS15) if o.first_order_confidence >= 0.5]
         normals, offsets = true_walls(ShoeboxRoom(dims), pose)
         matched = [match(o, normals, offsets) for o in usable]
-        heard += sum(any(w == wall and a < 5.0 and abs(d) < 0.1 for w, a, d in matched) for wall in (0, 2))
+        heard += sum(any(w == wall and a < 5.0 and abs(d) < 0.1 for w, a, d in matched) for wall in walls)
         invented += sum(not (a < 5.0 and abs(d) < 0.1) and not explained_as_image(
             pose.position + pose.rotation @ o.virtual_source, body.source, ShoeboxRoom(dims).planes, 0.1, max_order=3)
             for o, (_, a, d) in zip(usable, matched))
+    return heard, invented
+
+
+def test_two_walls_one_microphone_hears_as_one_peak_are_both_heard():
+    """The walls x = 0 and y = 0 within a centimetre as far away: one microphone hears their
+    echoes as one peak. The other three put each echo there; the peak, fitted as those two
+    pulses, times both (`grouping.MergedCheck`). In ten random cases 18 of the 20 walls are
+    heard usable (7 before merged peaks were resolved), and 3 usable observations are of no
+    image source up to order 3 (8 before)."""
+    rng = np.random.default_rng(7)
+    corner = lambda rng, dims: (lambda d: Pose(d, d + rng.uniform(-0.01, 0.01), rng.uniform(0.8, dims[2] - 0.8),  # noqa: E731
+                                                rng.uniform(-np.pi, np.pi)))(rng.uniform(1.0, 2.5))
+    heard, invented = _heard_through_a_band([_merged_in(1, (0, 2), rng, corner) for _ in range(10)], (0, 2), rng)
     assert heard >= 16
     assert invented <= 4
+
+
+def test_floor_and_ceiling_three_microphones_hear_as_one_peak_are_both_heard():
+    """Floor and ceiling about as far away: three microphones hear their echoes as one peak
+    each, the fourth apart. Each shared peak is fitted as the two echoes, and of the ways to
+    hand the arrivals to the two, the one whose groups fit the ranges is kept where it is
+    clearly the best. In ten random cases 18 of the 20 are heard usable (10 before merged
+    peaks were resolved), with 4 usable observations of no image source up to order 3 (8)."""
+    rng = np.random.default_rng(3)
+    middle = lambda rng, dims: Pose(rng.uniform(1.5, dims[0] - 1.5), rng.uniform(1.5, dims[1] - 1.5),  # noqa: E731
+                                    dims[2] / 2 + rng.uniform(-0.05, 0.05), rng.uniform(-np.pi, np.pi))
+    heard, invented = _heard_through_a_band([_merged_in(3, (4, 5), rng, middle) for _ in range(10)], (4, 5), rng)
+    assert heard >= 16
+    assert invented <= 5
 
 
 def test_a_chance_group_gives_up_a_walls_peak_where_it_can_take_a_free_one():
