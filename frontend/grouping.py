@@ -395,63 +395,70 @@ def _with_shared_pairs(
     arrivals = at[:, None] + np.array([-SHARED_OFFSET_SAMPLES, SHARED_OFFSET_SAMPLES])[None, :]
     amplitudes = np.array([own_strength[p][::1 if order == 0 else -1] for p, _, order in rows]) / at[:, None]
     resolved, spread, misfit = merged_check(channels, peaks, arrivals, np.full(arrivals.shape, SHARED_SIGMA_SAMPLES), amplitudes)
-    accepted, new_times, new_sigmas, new_resolved, members = [], [], [], [], []
-    used = held.copy()
     fit_of = {(p, ch, order): r for r, (p, ch, order) in enumerate(rows)}
-    for p, (a, b) in enumerate(pairs):
-        channels_shared = np.flatnonzero(shared[p])
-        trials = []
-        for ways in range(2 ** channels_shared.size):
-            time_a, time_b = times[a].copy(), times[b].copy()
-            sigma_a, sigma_b = sigmas[a].copy(), sigmas[b].copy()
-            worst = 0.0
-            for bit, ch in enumerate(channels_shared):
-                order = (ways >> bit) & 1  # 0: a's echo the earlier
-                r = fit_of[(p, ch, order)]
-                worst = max(worst, misfit[r])
-                early, late = resolved[r], spread[r]
-                first, second = (0, 1) if order == 0 else (1, 0)
-                time_a[ch], time_b[ch] = early[first], early[second]
-                sigma_a[ch], sigma_b[ch] = late[first], late[second]
-            trials.append((worst, time_a, time_b, sigma_a, sigma_b))
-        both = np.array([np.concatenate([t[1], t[2]]) for t in trials]).reshape(-1, n_channels)
-        both_sigma = np.array([np.concatenate([t[3], t[4]]) for t in trials]).reshape(-1, n_channels)
-        located = locate(both / samples_per_metre, microphones, both_sigma / samples_per_metre)
-        chi2 = located.chi2.reshape(-1, 2)
-        fits = np.array([t[0] for t in trials])
-        total = np.where(fits <= 1.0, chi2.sum(axis=1), np.inf)
-        ranked = np.argsort(total)
-        w = int(ranked[0])
-        # the best way both groups pass the gate, and every other fits clearly worse
-        if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2):
-            continue
-        peaks_of_pair = np.concatenate([index[a], index[b]])
-        rows_of = np.tile(np.arange(n_channels), 2)
+    best = [_best_way(times[a], times[b], sigmas[a], sigmas[b], shared[p], [fit_of[(p, int(ch), o)] for ch in
+                      np.flatnonzero(shared[p]) for o in (0, 1)], resolved, spread, misfit, microphones, samples_per_metre,
+                      chi2_gate) for p, (a, b) in enumerate(pairs)]
+    accepted, members, used = [], [], held.copy()
+    for p in np.argsort([np.inf if way is None else way[0] for way in best]):
+        if best[p] is None:
+            break
+        a, b = pairs[p]
+        peaks_of_pair, rows_of = np.concatenate([index[a], index[b]]), np.tile(np.arange(n_channels), 2)
         if np.any(used[rows_of, peaks_of_pair]):
             continue
         used[rows_of, peaks_of_pair] = True
-        accepted.append((located, 2 * w))
-        new_times.extend([both[2 * w], both[2 * w + 1]])
-        new_sigmas.extend([both_sigma[2 * w], both_sigma[2 * w + 1]])
-        new_resolved.extend([shared[p], shared[p]])
+        accepted.append(best[p])
         members.extend([a, b])
     if not members:
         return groups
-    positions = np.concatenate([loc.positions[w : w + 2] for loc, w in accepted])
-    covariances = np.concatenate([loc.covariances[w : w + 2] for loc, w in accepted])
-    chi2 = np.concatenate([loc.chi2[w : w + 2] for loc, w in accepted])
-    all_times = np.concatenate([groups.delays_samples, np.array(new_times)])
+    all_times = np.concatenate([groups.delays_samples] + [way[1] for way in accepted])
     order = np.argsort(all_times.mean(axis=1), kind="stable")
     return Groups(
         all_times[order],
         np.concatenate([groups.peak_index, index[np.array(members)]])[order],
         Located(
-            np.concatenate([groups.located.positions, positions])[order],
-            np.concatenate([groups.located.covariances, covariances])[order],
-            np.concatenate([groups.located.chi2, chi2])[order],
+            np.concatenate([groups.located.positions] + [way[2].positions for way in accepted])[order],
+            np.concatenate([groups.located.covariances] + [way[2].covariances for way in accepted])[order],
+            np.concatenate([groups.located.chi2] + [way[2].chi2 for way in accepted])[order],
         ),
-        np.concatenate([groups.resolved, np.array(new_resolved)])[order],
+        np.concatenate([groups.resolved] + [np.stack([way[3], way[3]]) for way in accepted])[order],
     )
+
+
+def _best_way(
+    times_a: NDArray[np.float64], times_b: NDArray[np.float64], sigmas_a: NDArray[np.float64], sigmas_b: NDArray[np.float64],
+    shared: NDArray[np.bool_], fits: list[int], resolved: NDArray[np.float64], spread: NDArray[np.float64],
+    misfit: NDArray[np.float64], microphones: NDArray[np.float64], samples_per_metre: float, chi2_gate: float,
+) -> tuple[float, NDArray[np.float64], Located, NDArray[np.bool_]] | None:
+    """Of the ways to hand each `shared` channel's two resolved arrivals to echoes a and b
+    (`fits`: for each shared channel, the rows of `resolved`, `spread` and `misfit` that fitted
+    a's echo the earlier, then the later), the one whose two groups fit the ranges best: its
+    total chi-square, both groups' times (2, M) and where they are, and `shared`; None unless
+    both pass the gate and every other way fits worse by SHARED_MARGIN_CHI2."""
+    channels = np.flatnonzero(shared)
+    n_ways = 2**channels.size
+    both = np.tile(np.stack([times_a, times_b]), (n_ways, 1, 1))  # (ways, 2, M)
+    both_sigma = np.tile(np.stack([sigmas_a, sigmas_b]), (n_ways, 1, 1))
+    worst = np.zeros(n_ways)
+    for way in range(n_ways):
+        for bit, ch in enumerate(channels):
+            later = (way >> bit) & 1  # 0: a's echo the earlier
+            row = fits[2 * bit + later]
+            mine, theirs = (0, 1) if later == 0 else (1, 0)
+            both[way, :, ch] = resolved[row, [mine, theirs]]
+            both_sigma[way, :, ch] = spread[row, [mine, theirs]]
+            worst[way] = max(worst[way], misfit[row])
+    located = locate(both.reshape(-1, shared.size) / samples_per_metre, microphones,
+                     both_sigma.reshape(-1, shared.size) / samples_per_metre)
+    chi2 = located.chi2.reshape(n_ways, 2)
+    total = np.where(worst <= 1.0, chi2.sum(axis=1), np.inf)
+    ranked = np.argsort(total)
+    w = int(ranked[0])
+    if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2):
+        return None
+    rows = slice(2 * w, 2 * w + 2)
+    return float(total[w]), both[w], Located(located.positions[rows], located.covariances[rows], located.chi2[rows]), shared
 
 
 @njit(cache=True)
