@@ -293,8 +293,8 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         blended.append(residuals > np.maximum(settings.misfit_sigmas**2 * floor**2, (misfit * amplitude) ** 2))
     groups = group_consistent(
         delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises,
-        bent=blended, merged_check=_MergedEchoes(h, latency, direct.bandwidth, delays, floors, timing_floor, settings.misfit_sigmas, misfit,
-                                                 settings.grouping_chi2),
+        bent=blended, merged_check=_MergedEchoes(
+            h, latency, direct.bandwidth, delays, floors, timing_floor, settings.misfit_sigmas, misfit, settings.grouping_chi2),
     )
     if len(groups) == 0:
         return []
@@ -332,8 +332,10 @@ MERGED_SEPARATION = 1.5
 class _MergedEchoes:
     """A peak resolved into two merged echoes (`grouping.MergedCheck`): two pulses fitted to
     the response around it, each drawn towards where and how strong its other channels say it
-    is. It is those two where the fit leaves no more residual than an unbent pulse's and
-    agrees with what the other channels say (the priors' chi-square within the gate)."""
+    is. It is those two where the fit leaves no more residual than an unbent pulse's, agrees
+    with what the other channels say (the priors' chi-square within the gate), puts the two
+    within MERGED_SEPARATION pulse widths and makes them together as strong as their other
+    channels say."""
 
     responses: NDArray[np.float64]
     latency: float

@@ -222,9 +222,11 @@ def test_two_walls_one_microphone_hears_as_one_peak_are_both_heard():
     pulses, times both (`grouping.MergedCheck`). In ten random cases 18 of the 20 walls are
     heard usable (7 before merged peaks were resolved), and 3 usable observations are of no
     image source up to order 3 (8 before)."""
+    def corner(rng, dims):
+        distance = rng.uniform(1.0, 2.5)
+        return Pose(distance, distance + rng.uniform(-0.01, 0.01), rng.uniform(0.8, dims[2] - 0.8), rng.uniform(-np.pi, np.pi))
+
     rng = np.random.default_rng(7)
-    corner = lambda rng, dims: (lambda d: Pose(d, d + rng.uniform(-0.01, 0.01), rng.uniform(0.8, dims[2] - 0.8),  # noqa: E731
-                                                rng.uniform(-np.pi, np.pi)))(rng.uniform(1.0, 2.5))
     heard, invented = _heard_through_a_band([_merged_in(1, (0, 2), rng, corner) for _ in range(10)], (0, 2), rng)
     assert heard >= 16
     assert invented <= 4
@@ -236,9 +238,11 @@ def test_floor_and_ceiling_three_microphones_hear_as_one_peak_are_both_heard():
     hand the arrivals to the two, the one whose groups fit the ranges is kept where it is
     clearly the best. In ten random cases 18 of the 20 are heard usable (10 before merged
     peaks were resolved), with 4 usable observations of no image source up to order 3 (8)."""
+    def middle(rng, dims):
+        return Pose(rng.uniform(1.5, dims[0] - 1.5), rng.uniform(1.5, dims[1] - 1.5), dims[2] / 2 + rng.uniform(-0.05, 0.05),
+                    rng.uniform(-np.pi, np.pi))
+
     rng = np.random.default_rng(3)
-    middle = lambda rng, dims: Pose(rng.uniform(1.5, dims[0] - 1.5), rng.uniform(1.5, dims[1] - 1.5),  # noqa: E731
-                                    dims[2] / 2 + rng.uniform(-0.05, 0.05), rng.uniform(-np.pi, np.pi))
     heard, invented = _heard_through_a_band([_merged_in(3, (4, 5), rng, middle) for _ in range(10)], (4, 5), rng)
     assert heard >= 16
     assert invented <= 5
