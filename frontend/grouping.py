@@ -303,8 +303,8 @@ def _with_merged_pairs(
     peak_sets: dict[int, set[tuple[tuple[int, ...], ...]]] = {}
     for p in passing:
         a, b, k = pairs[p]
-        peaks = tuple(tuple(sorted({int(index[a, ch]), int(index[b, ch])})) for ch in range(n_channels))
-        peak_sets.setdefault(int(k * n_peaks + merged_peak[p]), set()).add(peaks)
+        peak_set = tuple(tuple(sorted({int(index[a, ch]), int(index[b, ch])})) for ch in range(n_channels))
+        peak_sets.setdefault(int(k * n_peaks + merged_peak[p]), set()).add(peak_set)
     for p in passing:
         if len(peak_sets[int(pairs[p, 2] * n_peaks + merged_peak[p])]) > 1:
             misfit[p] = np.inf

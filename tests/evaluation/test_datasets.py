@@ -62,12 +62,13 @@ def test_evaluate_replays_the_recording_as_explore_ran_it(recorded):
     explored = json.loads((recorded / "explored" / "report.json").read_text())
     assert set(replayed["backends"]) == {"factor_graph", "ekf", "dead_reckoning"}
     # equal figure for figure; the start heading comes back from ListenerView through atan2,
-    # so the floating-point sums may differ in their last digits
+    # so the floating-point sums may differ in their last digits (the EKF's wall angle RMS once
+    # aligned, 0.005 deg, by 2e-11 deg: it is the small difference of two turned frames)
     for name, scores in explored["backends"].items():
         again = replayed["backends"][name]
         assert [again[key] for key in SCORES[5:7]] == [scores[key] for key in SCORES[5:7]], name
         assert [w["true_index"] for w in again["walls"]] == [w["true_index"] for w in scores["walls"]]
-        assert leaves(again) == pytest.approx(leaves(scores), rel=1e-9, abs=1e-12, nan_ok=True), name
+        assert leaves(again) == pytest.approx(leaves(scores), rel=1e-9, abs=1e-10, nan_ok=True), name
         np.testing.assert_allclose(np.loadtxt(out / f"trajectory_{name}.tum"),
                                    np.loadtxt(recorded / "explored" / f"trajectory_{name}.tum"), atol=1e-8)
     assert replayed["planner"]["collisions"] is None
