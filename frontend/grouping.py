@@ -241,9 +241,12 @@ def group_consistent(
     groups = Groups(times[order], index[order], result, np.zeros((order.size, n_channels), dtype=bool))
     if merged_check is None or feasible is None:
         return groups
-    strengths = [np.abs(a) * d for a, d in zip(amplitudes, delays_samples)]
-    groups = _with_merged_pairs(groups, *feasible, strengths, microphones, samples_per_metre, merged_check)
-    return _with_shared_pairs(groups, *feasible[:3], strengths, microphones, samples_per_metre, merged_check, chi2_gate)
+    # log(amplitude x path) of every peak, by channel and peak (0 where a channel has fewer)
+    log_strength = np.zeros(padded.shape)
+    for channel, (amplitude, delays) in enumerate(zip(amplitudes, delays_samples)):
+        log_strength[channel, : len(delays)] = np.log(np.maximum(np.abs(amplitude) * delays, 1e-300))
+    groups = _with_merged_pairs(groups, *feasible, log_strength, microphones, samples_per_metre, merged_check)
+    return _with_shared_pairs(groups, *feasible[:3], log_strength, microphones, samples_per_metre, merged_check, chi2_gate)
 
 
 class MergedCheck(Protocol):
@@ -259,21 +262,16 @@ class MergedCheck(Protocol):
 
 def _with_merged_pairs(
     groups: Groups, index: NDArray[np.int64], times: NDArray[np.float64], sigmas: NDArray[np.float64],
-    inconsistency: NDArray[np.float64], gradient: NDArray[np.float64], strengths: Sequence[NDArray[np.float64]],
+    inconsistency: NDArray[np.float64], gradient: NDArray[np.float64], log_strength: NDArray[np.float64],
     microphones: NDArray[np.float64], samples_per_metre: float, merged_check: MergedCheck,
 ) -> Groups:
     """`groups` with the merged pairs (see `group_consistent`) found among the combinations
     `index` (C, 4), given each one's `linear_inconsistency` (samples). `holder` keeps one group
     per peak: where two share a merged peak, the later one."""
-    n_channels = index.shape[1]
-    n_peaks = max(len(strength) for strength in strengths)
+    n_channels, n_peaks = log_strength.shape
     holder = np.full((n_channels, n_peaks), -1)
     for g in range(len(groups)):
         holder[np.arange(n_channels), groups.peak_index[g]] = g
-    padded = np.zeros((n_channels, n_peaks))
-    for ch, strength in enumerate(strengths):
-        padded[ch, : strength.size] = strength
-    log_strength = np.log(np.maximum(padded, 1e-300))
     pairs, is_group = _pair_trials(index, inconsistency, gradient, sigmas, holder, np.ascontiguousarray(groups.peak_index),
                                    log_strength, np.log(AMPLITUDE_SPREAD))
     if pairs.shape[0] == 0:
@@ -332,18 +330,23 @@ def _with_merged_pairs(
     keep = np.setdiff1d(np.arange(len(groups)), np.array(sorted(dropped), dtype=np.int64))
     resolved = np.zeros((chosen.size, n_channels), dtype=bool)
     resolved[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = True
-    all_times = np.concatenate([groups.delays_samples[keep], result_times[chosen]])
-    order = np.argsort(all_times.mean(axis=1), kind="stable")
-    return Groups(
-        all_times[order],
-        np.concatenate([groups.peak_index[keep], index[chosen]])[order],
-        Located(
-            np.concatenate([groups.located.positions[keep], again.positions])[order],
-            np.concatenate([groups.located.covariances[keep], again.covariances])[order],
-            np.concatenate([groups.located.chi2[keep], again.chi2])[order],
-        ),
-        np.concatenate([groups.resolved[keep], resolved])[order],
-    )
+    return _joined(_kept(groups, keep), Groups(result_times[chosen], index[chosen], again, resolved))
+
+
+def _kept(groups: Groups, keep: NDArray[np.int64]) -> Groups:
+    """The groups `keep` of `groups`."""
+    located = Located(groups.located.positions[keep], groups.located.covariances[keep], groups.located.chi2[keep])
+    return Groups(groups.delays_samples[keep], groups.peak_index[keep], located, groups.resolved[keep])
+
+
+def _joined(*parts: Groups) -> Groups:
+    """The groups of all `parts`, in order of their mean arrival."""
+    times = np.concatenate([part.delays_samples for part in parts])
+    order = np.argsort(times.mean(axis=1), kind="stable")
+    located = Located(*(np.concatenate([getattr(part.located, name) for part in parts])[order]
+                        for name in ("positions", "covariances", "chi2")))
+    return Groups(times[order], np.concatenate([part.peak_index for part in parts])[order], located,
+                  np.concatenate([part.resolved for part in parts])[order])
 
 
 #: Where two echoes share the peaks of two or three channels, each shared peak is resolved from
@@ -356,7 +359,7 @@ SHARED_MARGIN_CHI2 = 9.0
 
 def _with_shared_pairs(
     groups: Groups, index: NDArray[np.int64], times: NDArray[np.float64], sigmas: NDArray[np.float64],
-    strengths: Sequence[NDArray[np.float64]], microphones: NDArray[np.float64], samples_per_metre: float,
+    log_strength: NDArray[np.float64], microphones: NDArray[np.float64], samples_per_metre: float,
     merged_check: MergedCheck, chi2_gate: float,
 ) -> Groups:
     """`groups` with the pairs of combinations among `index` (C, 4), of peaks no group holds,
@@ -366,18 +369,13 @@ def _with_shared_pairs(
     arrivals either way round; of the ways to hand those to the two echoes, the one whose two
     groups fit the ranges best, where both pass the gate and every other way fits worse by
     SHARED_MARGIN_CHI2."""
-    n_channels = index.shape[1]
-    n_peaks = max(len(strength) for strength in strengths)
+    n_channels, n_peaks = log_strength.shape
     held = np.zeros((n_channels, n_peaks), dtype=bool)
     for ch in range(n_channels):
         held[ch, groups.peak_index[:, ch]] = True
     free = np.flatnonzero(~np.any(held[np.arange(n_channels)[None, :], index], axis=1))
     if free.size < 2:
         return groups
-    padded = np.zeros((n_channels, n_peaks))
-    for ch, strength in enumerate(strengths):
-        padded[ch, : strength.size] = strength
-    log_strength = np.log(np.maximum(padded, 1e-300))
     pairs = _shared_pair_trials(np.ascontiguousarray(index[free]), log_strength, np.log(AMPLITUDE_SPREAD))
     if pairs.shape[0] == 0:
         return groups
@@ -412,18 +410,8 @@ def _with_shared_pairs(
         members.extend([a, b])
     if not members:
         return groups
-    all_times = np.concatenate([groups.delays_samples] + [way[1] for way in accepted])
-    order = np.argsort(all_times.mean(axis=1), kind="stable")
-    return Groups(
-        all_times[order],
-        np.concatenate([groups.peak_index, index[np.array(members)]])[order],
-        Located(
-            np.concatenate([groups.located.positions] + [way[2].positions for way in accepted])[order],
-            np.concatenate([groups.located.covariances] + [way[2].covariances for way in accepted])[order],
-            np.concatenate([groups.located.chi2] + [way[2].chi2 for way in accepted])[order],
-        ),
-        np.concatenate([groups.resolved] + [np.stack([way[3], way[3]]) for way in accepted])[order],
-    )
+    return _joined(groups, *(Groups(way[1], index[[a, b]], way[2], np.stack([way[3], way[3]]))
+                             for way, (a, b) in zip(accepted, np.array(members).reshape(-1, 2))))
 
 
 def _best_way(
