@@ -13,6 +13,7 @@ import functools
 
 import numpy as np
 import scipy.fft
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
@@ -98,13 +99,6 @@ def _check_period(
     return y, s
 
 
-def _remove_floor(correlation: NDArray[np.float64]) -> NDArray[np.float64]:
-    """h from z = (N+1) h - sum(h): the MLS autocorrelation is N at lag 0, -1 elsewhere, and
-    sum(z) = sum(h), so h = (z + sum(z)) / (N + 1) exactly."""
-    n = correlation.shape[-1]
-    return (correlation + correlation.sum(axis=-1, keepdims=True)) / (n + 1)
-
-
 def deconvolve(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | None = None) -> NDArray[np.float64]:
     """RIRs from one steady-state period by circular cross-correlation with the MLS (FFT).
 
@@ -155,7 +149,7 @@ def _extended_filter(sequence_bytes: bytes, rir_samples: int) -> tuple[int, NDAr
 @functools.lru_cache(maxsize=8)
 def _inverse_filter(sequence_bytes: bytes) -> NDArray[np.complex128]:
     """Spectrum that turns one recorded period into the RIR: the correlation with the MLS,
-    conj(S) / (N + 1), with the floor removal of `_remove_floor` folded into the DC bin (adding
+    conj(S) / (N + 1), with the floor removal of `_hadamard_correlation` folded into the DC bin (adding
     sum(z) / (N + 1) to every sample adds N Z[0] / (N + 1) there, which leaves H[0] = Z[0])."""
     s = np.frombuffer(sequence_bytes, dtype=np.float64)
     spectrum = np.conj(np.fft.rfft(s)).astype(np.complex128) / (s.size + 1)
@@ -165,59 +159,91 @@ def _inverse_filter(sequence_bytes: bytes) -> NDArray[np.complex128]:
 
 
 @functools.lru_cache(maxsize=8)
-def _hadamard_permutations(sequence_bytes: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Cohn & Lempel's two permutations for the MLS given as 0/1 bits.
+def _hadamard_permutations(sequence_bytes: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """Cohn & Lempel's two permutations for the +-1 sequence given (as float64 bytes), or None
+    where it is not an m-sequence of length 2^m - 1 (the transform would not hold).
 
-    With w_j the integer whose bit k is a[j + k] (the n-bit window at j, every nonzero value
-    once), a[i + j] = <u_i, w_j> over GF(2), where bit k of u_i is a[j_k + i] and j_k is the
-    position whose window is 2^k. So (-1)^a[i + j] = H[u_i, w_j] with H the Sylvester Hadamard
-    matrix, and a correlation with the MLS is a fast Walsh-Hadamard transform between them.
+    Its register's bits a (1 -> +1), an m-sequence, give s = -(-1)^a (the complement of an
+    m-sequence is not one). With w_j the integer whose bit k is a[j + k] (the m-bit window at
+    j, every nonzero value once), a[i + j] = <u_i, w_j> over GF(2), where bit k of u_i is
+    a[j_k + i] and j_k is the position whose window is 2^k. So (-1)^a[i + j] = H[u_i, w_j]
+    with H the Sylvester Hadamard matrix, and a correlation with the MLS is a fast
+    Walsh-Hadamard transform between them.
     """
-    bits = np.frombuffer(sequence_bytes, dtype=np.int8).astype(np.int64)
-    length = bits.size
+    s = np.frombuffer(sequence_bytes, dtype=np.float64)
+    length = s.size
+    if length < 3 or (length + 1) & length or not np.all(np.abs(s) == 1):
+        return None
+    bits = (s > 0).astype(np.int64)
     order = length.bit_length()
     window = np.zeros(length, dtype=np.int64)
     for k in range(order):
         window |= np.roll(bits, -k) << k
+    if not np.array_equal(np.sort(window), np.arange(1, length + 1)):
+        return None  # some window repeats: not an m-sequence
     position_of = np.empty(length + 1, dtype=np.int64)
     position_of[window] = np.arange(length)
     u = np.zeros(length, dtype=np.int64)
     for k in range(order):
         u |= np.roll(bits, -int(position_of[1 << k])) << k
-    return window, u
+    # the correlation at lag k reads the transform at u[-k mod N]
+    gather = np.ascontiguousarray(u[(-np.arange(length)) % length])
+    window.setflags(write=False)
+    gather.setflags(write=False)
+    return window, gather
 
 
-def _fwht(values: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unnormalised fast Walsh-Hadamard transform along the last axis (length a power of 2)."""
-    out = values.copy()
-    size = out.shape[-1]
-    half = 1
-    while half < size:
-        view = out.reshape(*out.shape[:-1], size // (2 * half), 2, half)
-        a = view[..., 0, :].copy()
-        view[..., 0, :] += view[..., 1, :]
-        view[..., 1, :] = a - view[..., 1, :]
-        half *= 2
+def has_fast_transform(sequence: ArrayLike) -> bool:
+    """Whether `sequence` is a +-1 m-sequence, which `deconvolve_hadamard` deconvolves."""
+    return _hadamard_permutations(np.asarray(sequence, dtype=np.float64).tobytes()) is not None
+
+
+@njit(cache=True)
+def _hadamard_correlation(y, window, gather, rir_samples):
+    """The first `rir_samples` lags of each row's circular correlation with the MLS, floor
+    removed (see `_remove_floor`): scattered by `window`, Walsh-Hadamard transformed in
+    place, read out through `gather`."""
+    rows, n = y.shape
+    size = n + 1
+    out = np.empty((rows, rir_samples))
+    values = np.empty(size)
+    for r in range(rows):
+        values[0] = 0.0
+        for j in range(n):
+            values[window[j]] = y[r, j]
+        for i in range(0, size, 4):  # the first two butterfly stages at once
+            a, b, c, d = values[i], values[i + 1], values[i + 2], values[i + 3]
+            values[i], values[i + 1], values[i + 2], values[i + 3] = a + b + c + d, a - b + c - d, a + b - c - d, a - b - c + d
+        half = 4
+        while half < size:
+            for start in range(0, size, 2 * half):
+                for i in range(start, start + half):
+                    a, b = values[i], values[i + half]
+                    values[i], values[i + half] = a + b, a - b
+            half *= 2
+        # the correlation is minus the transform, each nonzero index some lag's: the sum of
+        # all N lags is minus the sum of those
+        total = 0.0
+        for i in range(1, size):
+            total -= values[i]
+        for k in range(rir_samples):
+            out[r, k] = (total - values[gather[k]]) / size
     return out
 
 
 def deconvolve_hadamard(
     recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | None = None
 ) -> NDArray[np.float64]:
-    """The same RIRs as `deconvolve`, by the Cohn-Lempel fast M-sequence transform.
+    """The same RIRs as `deconvolve`, by the Cohn-Lempel fast M-sequence transform: in double
+    precision, in about half the time of `deconvolve`'s single-precision FFT (MLS-15, four
+    channels, 8192 samples: `benchmarks/bench_frontend.py`).
 
-    Parameters and result as for `deconvolve`; `sequence` must be a +-1 MLS.
+    Parameters and result as for `deconvolve`; `sequence` must be a +-1 m-sequence
+    (`has_fast_transform`).
     """
     y, s = _check_period(recording, sequence, rir_samples)
-    n = s.size
-    if (n + 1) & n or not np.all(np.abs(s) == 1):
-        raise AcousticSlamError("the fast Hadamard transform needs a +-1 MLS of length 2^m - 1")
-    # The register's bits a (1 -> +1), an m-sequence; its complement is not one. s = -(-1)^a.
-    bits = (s > 0).astype(np.int8)
-    window, u = _hadamard_permutations(bits.tobytes())
-    scattered = np.zeros((y.shape[0], n + 1))
-    scattered[:, window] = y
-    transformed = _fwht(scattered)
-    lags = (-np.arange(n)) % n
-    correlation = -transformed[:, u[lags]]
-    return _remove_floor(correlation)[:, :rir_samples]
+    permutations = _hadamard_permutations(s.tobytes())
+    if permutations is None:
+        raise AcousticSlamError("the fast Hadamard transform needs a +-1 MLS of length 2^m - 1 (an m-sequence)")
+    window, gather = permutations
+    return _hadamard_correlation(np.ascontiguousarray(y), window, gather, s.size if rir_samples is None else int(rir_samples))

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from frontend.errors import AcousticSlamError
-from frontend.mls import deconvolve, deconvolve_hadamard, mls
+from frontend.mls import deconvolve, deconvolve_hadamard, has_fast_transform, mls
+from frontend.observe import impulse_responses
 from sim import periodic_recording
 
 
@@ -84,3 +85,18 @@ def test_bad_inputs_are_refused():
         deconvolve(np.ones(sequence.size), sequence, rir_samples=0)
     with pytest.raises(AcousticSlamError, match="2\\^m - 1"):
         deconvolve_hadamard(np.ones(10), np.ones(10))
+
+
+def test_only_an_m_sequence_takes_the_fast_transform():
+    """A +-1 sequence of length 2^m - 1 that is not an m-sequence (the MLS negated, or shuffled)
+    is refused by the fast transform, and the frontend deconvolves it by FFT instead."""
+    sequence = mls(10)
+    assert has_fast_transform(sequence)
+    rng = np.random.default_rng(3)
+    recording = rng.standard_normal((4, sequence.size))
+    for other in (-sequence, rng.permutation(sequence)):
+        assert not has_fast_transform(other)
+        with pytest.raises(AcousticSlamError, match="m-sequence"):
+            deconvolve_hadamard(recording, other)
+        np.testing.assert_array_equal(impulse_responses(recording, other), deconvolve(recording, other))
+    np.testing.assert_allclose(impulse_responses(recording, sequence), deconvolve(recording, sequence), rtol=0, atol=1e-12)
