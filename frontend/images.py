@@ -86,13 +86,21 @@ def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
     return explained
 
 
-def partner_images(virtual_source: NDArray[np.float64], source: NDArray[np.float64], plane: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(2, 3): the first-order image source of each wall B that would make `virtual_source`
-    the second-order image of `plane` (A) and B: mirrored in A then B (B bisects the
-    loudspeaker's image in A and the echo's), or in B then A (B's image is the echo's mirrored
-    in A)."""
-    in_a = mirror(source, plane)
-    normal = virtual_source - in_a
-    normal = normal / max(float(np.linalg.norm(normal)), 1e-12)
-    bisector = np.append(normal, -normal @ (in_a + virtual_source) / 2.0)
-    return np.stack([mirror(source, bisector), mirror(virtual_source, plane)])
+def partner_images(virtual_source: NDArray[np.float64], source: NDArray[np.float64], planes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(2, 3) for one plane A (nx, ny, nz, d), (K, 2, 3) for K planes: the first-order image
+    source of each wall B that would make `virtual_source` the second-order image of A and B:
+    mirrored in A then B (B bisects the loudspeaker's image in A and the echo's), or in B then
+    A (B's image is the echo's mirrored in A)."""
+    p = np.asarray(planes, dtype=np.float64)
+    a = p.reshape(-1, 4)
+    normals, offsets = a[:, :3], a[:, 3]
+    in_a = source[None, :] - 2.0 * (normals @ source + offsets)[:, None] * normals
+    normal = virtual_source[None, :] - in_a
+    normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    midpoint = 0.5 * (in_a + virtual_source[None, :])
+    # the loudspeaker mirrored in the bisector (normal, -normal . midpoint)
+    across = np.sum(normal * (source[None, :] - midpoint), axis=1)
+    via_b = source[None, :] - 2.0 * across[:, None] * normal
+    echo_in_a = virtual_source[None, :] - 2.0 * (normals @ virtual_source + offsets)[:, None] * normals
+    pairs = np.stack([via_b, echo_in_a], axis=1)
+    return pairs.reshape(p.shape[:-1] + (2, 3))

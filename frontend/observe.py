@@ -421,16 +421,18 @@ class FoundPeaks:
     microphones: NDArray[np.float64]
     samples_per_metre: float
 
-    def echo_of(self, image: NDArray[np.float64], strength: float, shift_samples: float) -> bool:
-        """Whether every channel has a peak `strength` strong where the echo of `image`
-        arrives, within PARTNER_TOLERANCE_SAMPLES, the arrivals all shifted alike by at most
-        `shift_samples`."""
-        arrivals = np.linalg.norm(self.microphones - image[None, :], axis=1) * self.samples_per_metre
+    def echo_of(self, images: NDArray[np.float64], strength: float, shift_samples: float) -> bool:
+        """Whether, for one of `images` ((3,) or (K, 3)), every channel has a peak `strength`
+        strong where its echo arrives, within PARTNER_TOLERANCE_SAMPLES, the arrivals all
+        shifted alike by at most `shift_samples`."""
         strong = [d[s >= strength] for d, s in zip(self.delays, self.strengths)]
-        for first in strong[0][np.abs(strong[0] - arrivals[0]) <= shift_samples]:
-            shift = first - arrivals[0]
-            if all(np.any(np.abs(d - t - shift) <= PARTNER_TOLERANCE_SAMPLES) for d, t in zip(strong[1:], arrivals[1:])):
-                return True
+        points = np.asarray(images, dtype=np.float64).reshape(-1, 3)
+        arrivals = np.linalg.norm(points[:, None, :] - self.microphones[None, :, :], axis=2) * self.samples_per_metre
+        for times in arrivals:
+            for first in strong[0][np.abs(strong[0] - times[0]) <= shift_samples]:
+                shift = first - times[0]
+                if all(np.any(np.abs(d - t - shift) <= PARTNER_TOLERANCE_SAMPLES) for d, t in zip(strong[1:], times[1:])):
+                    return True
         return False
 
 
@@ -476,9 +478,9 @@ def _off_unheard_wall(
     """Whether the echo is the loudspeaker mirrored in one of `walls` and in a wall whose own,
     shorter, echo the response holds though the scan did not hear it; `spread_m` is the
     standard deviation of the echo's image source (the root of its covariance's trace)."""
+    if len(walls) == 0:
+        return False
     shift = PARTNER_TOLERANCE_SAMPLES + max(PARTNER_SHIFT_PER_PATH * path, PARTNER_SPREAD_SIGMAS * spread_m) * found.samples_per_metre
-    for wall in walls:
-        for partner in partner_images(virtual, source, wall):
-            if np.linalg.norm(partner - source) < path - tolerance_m and found.echo_of(partner, PARTNER_STRENGTH * strength, shift):
-                return True
-    return False
+    partners = partner_images(virtual, source, np.asarray(walls)).reshape(-1, 3)  # wall by wall, two each
+    shorter = partners[np.linalg.norm(partners - source[None, :], axis=1) < path - tolerance_m]
+    return shorter.size > 0 and found.echo_of(shorter, PARTNER_STRENGTH * strength, shift)

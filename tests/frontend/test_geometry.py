@@ -123,3 +123,29 @@ def test_wall_point_jacobian_against_finite_differences(virtual):
         delta[axis] = 1e-4
         numeric = (wall_points(*wall_bisector(virtual + delta, source)) - wall_points(*wall_bisector(virtual - delta, source)))[0] / 2e-4
         np.testing.assert_allclose(jacobian[:, axis], numeric, atol=1e-6)
+
+
+def test_partner_images_make_the_echo_the_second_order_image_of_both_walls():
+    """For random walls A and B and loudspeaker, the echo mirrored in A then B (and in B then
+    A) gives back B's own first-order image as one of A's two partners; several walls at once
+    give each wall's pair."""
+    from frontend.images import mirror, partner_images
+
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        source = rng.normal(0.0, 0.1, 3)
+        planes = []
+        for _ in range(3):
+            normal = rng.normal(size=3)
+            normal /= np.linalg.norm(normal)
+            planes.append(np.append(normal, rng.uniform(0.5, 4.0)))
+        a, b = planes[0], planes[1]
+        image_b = mirror(source, b)
+        a_then_b = mirror(mirror(source, a), b)
+        b_then_a = mirror(image_b, a)
+        np.testing.assert_allclose(partner_images(a_then_b, source, a)[0], image_b, atol=1e-9)
+        np.testing.assert_allclose(partner_images(b_then_a, source, a)[1], image_b, atol=1e-9)
+        many = partner_images(a_then_b, source, np.array(planes))
+        assert many.shape == (3, 2, 3)
+        for k, plane in enumerate(planes):
+            np.testing.assert_allclose(many[k], partner_images(a_then_b, source, plane), atol=1e-12)
