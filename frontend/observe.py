@@ -11,15 +11,17 @@ form of eqs. 3.6-3.8, and the co-located wall d_r = d_v / 2 (appendix A.3).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from frontend.grouping import AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
-from frontend.images import explained_as_image, partner_images
+from frontend.images import explained_kernel, partner_images
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve, deconvolve_hadamard, has_fast_transform
 from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, stands_out
@@ -421,19 +423,44 @@ class FoundPeaks:
     microphones: NDArray[np.float64]
     samples_per_metre: float
 
+    @functools.cached_property
+    def _flat(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+        """Every channel's delays and strengths end to end, and where each channel starts."""
+        starts = np.concatenate([[0], np.cumsum([d.size for d in self.delays])]).astype(np.int64)
+        return np.concatenate(self.delays).astype(np.float64), np.concatenate(self.strengths).astype(np.float64), starts
+
     def echo_of(self, images: NDArray[np.float64], strength: float, shift_samples: float) -> bool:
         """Whether, for one of `images` ((3,) or (K, 3)), every channel has a peak `strength`
         strong where its echo arrives, within PARTNER_TOLERANCE_SAMPLES, the arrivals all
         shifted alike by at most `shift_samples`."""
-        strong = [d[s >= strength] for d, s in zip(self.delays, self.strengths)]
         points = np.asarray(images, dtype=np.float64).reshape(-1, 3)
         arrivals = np.linalg.norm(points[:, None, :] - self.microphones[None, :, :], axis=2) * self.samples_per_metre
-        for times in arrivals:
-            for first in strong[0][np.abs(strong[0] - times[0]) <= shift_samples]:
-                shift = first - times[0]
-                if all(np.any(np.abs(d - t - shift) <= PARTNER_TOLERANCE_SAMPLES) for d, t in zip(strong[1:], times[1:])):
-                    return True
-        return False
+        return bool(_echo_in_every_channel(*self._flat, arrivals, float(strength), float(shift_samples), PARTNER_TOLERANCE_SAMPLES))
+
+
+@njit(cache=True)
+def _echo_in_every_channel(delays, strengths, starts, arrivals, strength, shift, tolerance):
+    """`FoundPeaks.echo_of` on the flat peaks: a peak of channel 0 `strength` strong within
+    `shift` of an image's arrival there, and one in every other channel within `tolerance` of
+    its arrival moved alike."""
+    for k in range(arrivals.shape[0]):
+        for p in range(starts[0], starts[1]):
+            if strengths[p] < strength or abs(delays[p] - arrivals[k, 0]) > shift:
+                continue
+            moved = delays[p] - arrivals[k, 0]
+            every = True
+            for c in range(1, starts.size - 1):
+                heard = False
+                for q in range(starts[c], starts[c + 1]):
+                    if strengths[q] >= strength and abs(delays[q] - arrivals[k, c] - moved) <= tolerance:
+                        heard = True
+                        break
+                if not heard:
+                    every = False
+                    break
+            if every:
+                return True
+    return False
 
 
 def _first_order_confidence(
@@ -460,7 +487,10 @@ def _first_order_confidence(
             if phantom[g]:
                 continue
             nearest = planes[explainers[:MAX_EXPLAINERS]]
-            if len(explainers) >= 2 and explained_as_image(virtual[g], source, nearest, tolerance[g], max_order=3):
+            # (`images.explained_as_image`, its kernel called directly: this loop runs per group)
+            if len(explainers) >= 2 and explained_kernel(
+                virtual[g : g + 1], source[None, :], nearest[:, :3].copy(), nearest[:, 3].copy(), tolerance[g : g + 1], 3
+            )[0]:
                 phantom[g] = True
             elif _off_unheard_wall(
                 virtual[g], source, nearest, path[g], strengths[g], tolerance[g], found, float(np.sqrt(np.trace(covariances[g])))
