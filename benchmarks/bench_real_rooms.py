@@ -6,7 +6,9 @@ tracing, energy absorption 0.2, scattering 0.1, air absorption), broadband and t
 Per world: the share of walls within 4 m heard as usable observations (first-order confidence
 at least the association's 0.5, within 5 degrees and 0.1 m of the wall), their offset and angle
 RMS, usable observations matching no wall per pose, and the frontend's time per pose (median
-and p95, deconvolution included, each world's first pose heard once before timing).
+and p95, deconvolution included) as a long run sees it: every recording heard once, then
+timed on a second pass (the first hearings load the compiled kernels from numba's cache, a
+few to some 20 ms each the first time one is needed; their p95 is printed beside it).
 
 Then the transducers and the air: a system latency (looked for in the direct sound, and not),
 microphones off their nominal places, air faster than the robot assumes (c assumed, and c
@@ -104,6 +106,12 @@ def _hear(world: World, recording: np.ndarray, sequence: np.ndarray) -> list[Wal
     return observe_recording(recording, sequence, settings=world.frontend)
 
 
+def _timed_ms(call: Callable[[], object]) -> float:
+    began = time.perf_counter()
+    call()
+    return 1e3 * (time.perf_counter() - began)
+
+
 def main(poses: int, seed: int, only: str = "") -> None:
     rng = np.random.default_rng(seed)
     cases = [random_pose(rng) for _ in range(poses)]
@@ -112,7 +120,8 @@ def main(poses: int, seed: int, only: str = "") -> None:
     for name, world in WORLDS.items():
         if only and only not in name:
             continue
-        found, near, offsets, angles, false, images, times = 0, 0, [], [], 0, 0, []
+        found, near, offsets, angles, false, images, first_times = 0, 0, [], [], 0, 0, []
+        recordings: list[np.ndarray] = []
         refused: list[str] = []
         for index, (room, pose) in enumerate(cases):
             engine = world.engine(room)
@@ -131,11 +140,10 @@ def main(poses: int, seed: int, only: str = "") -> None:
                 played = sequence if world.distortion is None else distorted(sequence, DEFAULT_ARRAY.fs, world.distortion, periodic=True)
                 recording = record(fold_to_period(rirs, sequence.size), played, snr_db=30.0, rng=draw)
             try:
-                if index == 0:  # the compiled kernels load on their first call: once before timing
-                    _hear(world, recording, sequence)
                 began = time.perf_counter()
                 heard = _hear(world, recording, sequence)
-                times.append(1e3 * (time.perf_counter() - began))
+                first_times.append(1e3 * (time.perf_counter() - began))
+                recordings.append(recording)
                 observations = [o for o in heard if o.first_order_confidence >= usable]
             except AcousticSlamError as exc:  # the frontend refuses a recording it cannot read
                 refused.append(str(exc))
@@ -159,10 +167,12 @@ def main(poses: int, seed: int, only: str = "") -> None:
             within = {w for w in range(6) if distances[w] <= NEAR_M}
             near += len(within)
             found += len(within & matched)
+        times = [_timed_ms(lambda: _hear(world, recording, sequence)) for recording in recordings]  # the kernels loaded
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
         print(f"{name:52s}: walls within 4 m heard usable {100 * found / max(near, 1):5.1f} % ({found} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
-              f"{false / poses:4.2f} ({images / poses:4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms",
+              f"{false / poses:4.2f} ({images / poses:4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms "
+              f"(first hearings {np.percentile(first_times, 95):5.1f})",
               flush=True)
         if refused:
             print(f"{'':52s}  refused {len(refused)} of {poses} poses: {refused[0]}")

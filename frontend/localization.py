@@ -10,6 +10,7 @@ position covariance propagated from the range variances.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,11 +76,20 @@ def locate(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike
     sigma = np.broadcast_to(np.asarray(range_sigma_m, dtype=np.float64), r.shape)
     weights = 1.0 / sigma**2
     # Linear start: |v - m_i|^2 - |v - m_0|^2 = r_i^2 - r_0^2 is linear in v.
-    design = 2.0 * (mics[1:] - mics[0])  # (M-1, 3)
     rhs = (np.sum(mics[1:] ** 2, axis=1) - np.sum(mics[0] ** 2))[None, :] - (r[:, 1:] ** 2 - r[:, :1] ** 2)
-    position = rhs @ np.linalg.pinv(design).T  # (G, 3): the least-squares solution of every group at once
+    position = rhs @ _linear_solution(mics.tobytes(), mics.shape[0]).T  # (G, 3): every group's least squares at once
     position, covariances, chi2 = _gauss_newton(np.ascontiguousarray(position), mics, r, np.ascontiguousarray(weights))
     return Located(positions=position, covariances=covariances, chi2=chi2)
+
+
+@functools.lru_cache(maxsize=8)
+def _linear_solution(microphone_bytes: bytes, n_microphones: int) -> NDArray[np.float64]:
+    """The pseudo-inverse of the differenced range equations' design, 2 (m_i - m_0), i >= 1
+    (the same for every group and scan of one array)."""
+    mics = np.frombuffer(microphone_bytes, dtype=np.float64).reshape(n_microphones, 3)
+    solution = np.linalg.pinv(2.0 * (mics[1:] - mics[0]))
+    solution.setflags(write=False)
+    return solution
 
 
 def linear_chi2(ranges_m: ArrayLike, microphones: ArrayLike, range_sigma_m: ArrayLike) -> NDArray[np.float64]:
