@@ -15,7 +15,11 @@ microphones off their nominal places, air faster than the robot assumes (c assum
 measured from the direct sound); an exponential sine sweep beside the MLS, through a loudspeaker
 that distorts.
 
-    .venv/bin/python benchmarks/bench_real_rooms.py [POSES] [SEED] [WORLD NAME CONTAINS]
+    .venv/bin/python benchmarks/bench_real_rooms.py [POSES] [SEEDS] [WORLD NAME CONTAINS]
+
+SEEDS is one seed (3), a range (1-13) or a list (1,4,7): POSES poses are drawn from each, and
+each world's figures pooled over all of them (30 poses of one seed tell a recall to some
++-2.5 points).
 
 Targets (issue 11): >= 90 % heard, offset RMS <= 3 mm, angle RMS <= 0.5 deg, at most one
 false usable observation per two poses, frontend p95 <= 10 ms.
@@ -112,9 +116,20 @@ def _timed_ms(call: Callable[[], object]) -> float:
     return 1e3 * (time.perf_counter() - began)
 
 
-def main(poses: int, seed: int, only: str = "") -> None:
-    rng = np.random.default_rng(seed)
-    cases = [random_pose(rng) for _ in range(poses)]
+def _seeds(text: str) -> list[int]:
+    """'3' -> [3], '1-13' -> 1..13, '1,4,7' -> those."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        first, _, last = part.partition("-")
+        seeds.extend(range(int(first), int(last or first) + 1))
+    return seeds
+
+
+def main(poses: int, seeds: list[int], only: str = "") -> None:
+    cases = []  # (seed, index, room, pose): POSES drawn from each seed
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        cases.extend((seed, index, *random_pose(rng)) for index in range(poses))
     sequence = mls(15)
     usable = AssociationSettings().min_confidence
     for name, world in WORLDS.items():
@@ -123,7 +138,7 @@ def main(poses: int, seed: int, only: str = "") -> None:
         found, near, offsets, angles, false, images, first_times = 0, 0, [], [], 0, 0, []
         recordings: list[np.ndarray] = []
         refused: list[str] = []
-        for index, (room, pose) in enumerate(cases):
+        for seed, index, room, pose in cases:
             engine = world.engine(room)
             body = transducers(pose, DEFAULT_ARRAY)
             draw = np.random.default_rng([seed, index])
@@ -171,13 +186,13 @@ def main(poses: int, seed: int, only: str = "") -> None:
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
         print(f"{name:52s}: walls within 4 m heard usable {100 * found / max(near, 1):5.1f} % ({found} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
-              f"{false / poses:4.2f} ({images / poses:4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms "
+              f"{false / len(cases):4.2f} ({images / len(cases):4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms "
               f"(first hearings {np.percentile(first_times, 95):5.1f})",
               flush=True)
         if refused:
-            print(f"{'':52s}  refused {len(refused)} of {poses} poses: {refused[0]}")
+            print(f"{'':52s}  refused {len(refused)} of {len(cases)} poses: {refused[0]}")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 12, int(sys.argv[2]) if len(sys.argv) > 2 else 0,
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 12, _seeds(sys.argv[2]) if len(sys.argv) > 2 else [0],
          sys.argv[3] if len(sys.argv) > 3 else "")
