@@ -57,10 +57,10 @@ MERGE_SIGMAS = 3.0
 #: Timing spread (samples) of the merged peak's channel while the other three channels locate
 #: each of a pair's two echoes (and say where it arrives there).
 SET_ASIDE_SIGMA_SAMPLES = 1e3
-#: Two echoes resolved from one merged peak are told apart where their two groups fit the
-#: ranges worse with the arrivals exchanged by at least this chi-square (a standard deviation:
-#: about as well, it is a coin's toss). Else which is which is unknown.
-EXCHANGE_MARGIN_CHI2 = 1.0
+#: Two echoes resolved from shared peaks are told apart only where one way of handing them
+#: the resolved arrivals fits the ranges better than every other by this chi-square (a
+#: likelihood ratio of some 90): else which is which is unknown.
+WAY_MARGIN_CHI2 = 9.0
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
 #: Spread (of the log) of amplitude x path across one source's channels, noise aside: what
@@ -354,18 +354,18 @@ def _with_merged_pairs(
 def _told_apart(times: NDArray[np.float64], sigmas: NDArray[np.float64], pairs: NDArray[np.int64],
                 microphones: NDArray[np.float64], samples_per_metre: float) -> NDArray[np.bool_]:
     """For each pair (a, b, k) of combinations given their resolved arrivals in channel k,
-    whether the ranges tell which echo is which: with the two arrivals exchanged, both groups
-    fit them worse by EXCHANGE_MARGIN_CHI2. (Where the other three channels place a source
-    poorly along channel k, as for a wall far to one side, they cannot.)"""
+    whether the ranges tell which echo is which: both groups fit them better so than with the
+    two arrivals exchanged, by WAY_MARGIN_CHI2. (Where the other three channels place a
+    source poorly along channel k, as for a wall far to one side, they cannot.)"""
     a, b, k = pairs[:, 0], pairs[:, 1], pairs[:, 2]
     rows = np.arange(len(pairs))
     both = np.concatenate([times[a], times[b]])
     exchanged = both.copy()
     exchanged[rows, k], exchanged[len(pairs) + rows, k] = times[b, k], times[a, k]
     spread = np.concatenate([sigmas[a], sigmas[b]])
-    as_resolved = locate(both / samples_per_metre, microphones, spread / samples_per_metre).chi2
-    as_exchanged = locate(exchanged / samples_per_metre, microphones, spread / samples_per_metre).chi2
-    return (as_exchanged - as_resolved).reshape(2, -1).sum(axis=0) >= EXCHANGE_MARGIN_CHI2
+    as_resolved = locate(both / samples_per_metre, microphones, spread / samples_per_metre).chi2.reshape(2, -1).sum(axis=0)
+    as_exchanged = locate(exchanged / samples_per_metre, microphones, spread / samples_per_metre).chi2.reshape(2, -1).sum(axis=0)
+    return as_exchanged >= as_resolved + WAY_MARGIN_CHI2
 
 
 def _kept(groups: Groups, keep: NDArray[np.int64]) -> Groups:
@@ -388,8 +388,6 @@ def _joined(*parts: Groups) -> Groups:
 #: expected arrivals this far (samples) either side of it, each known to SHARED_SIGMA_SAMPLES.
 SHARED_OFFSET_SAMPLES = 0.5
 SHARED_SIGMA_SAMPLES = 1.0
-#: ... and the best way round must fit the ranges better than any other by this much.
-SHARED_MARGIN_CHI2 = 9.0
 
 
 def _with_shared_pairs(
@@ -403,7 +401,7 @@ def _with_shared_pairs(
     echoes together (their own channels' amplitude x path), resolved by `merged_check` into two
     arrivals either way round; of the ways to hand those to the two echoes, the one whose two
     groups fit the ranges best, where both pass the gate and every other way fits worse by
-    SHARED_MARGIN_CHI2."""
+    WAY_MARGIN_CHI2."""
     n_channels, n_peaks = log_strength.shape
     held = np.zeros((n_channels, n_peaks), dtype=bool)
     for ch in range(n_channels):
@@ -458,7 +456,7 @@ def _best_way(
     (`fits`: for each shared channel, the rows of `resolved`, `spread` and `misfit` that fitted
     a's echo the earlier, then the later), the one whose two groups fit the ranges best: its
     total chi-square, both groups' times (2, M) and where they are, and `shared`; None unless
-    both pass the gate and every other way fits worse by SHARED_MARGIN_CHI2."""
+    both pass the gate and every other way fits worse by WAY_MARGIN_CHI2."""
     channels = np.flatnonzero(shared)
     n_ways = 2**channels.size
     both = np.tile(np.stack([times_a, times_b]), (n_ways, 1, 1))  # (ways, 2, M)
@@ -478,7 +476,7 @@ def _best_way(
     total = np.where(worst <= 1.0, chi2.sum(axis=1), np.inf)
     ranked = np.argsort(total)
     w = int(ranked[0])
-    if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2):
+    if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + WAY_MARGIN_CHI2):
         return None
     rows = slice(2 * w, 2 * w + 2)
     return float(total[w]), both[w], Located(located.positions[rows], located.covariances[rows], located.chi2[rows]), shared
