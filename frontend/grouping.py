@@ -57,10 +57,6 @@ MERGE_SIGMAS = 3.0
 #: Timing spread (samples) of the merged peak's channel while the other three channels locate
 #: each of a pair's two echoes (and say where it arrives there).
 SET_ASIDE_SIGMA_SAMPLES = 1e3
-#: Two echoes resolved from shared peaks are told apart only where one way of handing them
-#: the resolved arrivals fits the ranges better than every other by this chi-square (a
-#: likelihood ratio of some 90): else which is which is unknown.
-WAY_MARGIN_CHI2 = 9.0
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
 #: Spread (of the log) of amplitude x path across one source's channels, noise aside: what
@@ -123,16 +119,12 @@ class Groups:
     resolved : (G, M) bool array
         The channel whose peak held this group's echo merged with another group's, its time
         there resolved from that peak (see `group_consistent`'s `merged_check`).
-    ambiguous : (G, M) bool array
-        Such a channel where the ranges could not tell which of the two arrivals is this
-        group's: its time there is known only to their separation.
     """
 
     delays_samples: NDArray[np.float64]
     peak_index: NDArray[np.int64]
     located: Located
     resolved: NDArray[np.bool_]
-    ambiguous: NDArray[np.bool_]
 
     def __len__(self) -> int:
         return int(self.delays_samples.shape[0])
@@ -175,10 +167,7 @@ def group_consistent(
         peak into their two echoes: two walls nearly as far away, heard by one microphone at
         one time. Each is located again with its time there. (Each combination is a group
         already or of peaks no group holds but one made of the two's peaks alone, a chimera
-        of the two, which they replace.) Where the ranges cannot tell which of the two arrivals
-        is which echo's (the other three channels place one poorly along that channel, as a
-        wall far to one side), each is given their separation as its spread there, and the
-        channel is `Groups.ambiguous`.
+        of the two, which they replace.)
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
@@ -249,8 +238,7 @@ def group_consistent(
         result.positions[relocate] = again.positions
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2
-    unresolved = np.zeros((order.size, n_channels), dtype=bool)
-    groups = Groups(times[order], index[order], result, unresolved, unresolved.copy())
+    groups = Groups(times[order], index[order], result, np.zeros((order.size, n_channels), dtype=bool))
     if merged_check is None or feasible is None:
         return groups
     # log(amplitude x path) of every peak, by channel and peak (0 where a channel has fewer)
@@ -338,40 +326,17 @@ def _with_merged_pairs(
     if not accepted:
         return groups
     chosen = pairs[accepted][:, :2].reshape(-1)
-    told = _told_apart(result_times, result_sigmas, pairs[accepted], microphones, samples_per_metre)
-    for (a, b, k), certain in zip(pairs[accepted], told):
-        if not certain:  # either echo may be either arrival: each is known to their separation
-            apart = abs(result_times[a, k] - result_times[b, k])
-            result_sigmas[a, k], result_sigmas[b, k] = max(result_sigmas[a, k], apart), max(result_sigmas[b, k], apart)
     again = locate(result_times[chosen] / samples_per_metre, microphones, result_sigmas[chosen] / samples_per_metre)
     keep = np.setdiff1d(np.arange(len(groups)), np.array(sorted(dropped), dtype=np.int64))
-    resolved, ambiguous = np.zeros((chosen.size, n_channels), dtype=bool), np.zeros((chosen.size, n_channels), dtype=bool)
-    resolved[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = np.repeat(told, 2)
-    ambiguous[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = np.repeat(~told, 2)
-    return _joined(_kept(groups, keep), Groups(result_times[chosen], index[chosen], again, resolved, ambiguous))
-
-
-def _told_apart(times: NDArray[np.float64], sigmas: NDArray[np.float64], pairs: NDArray[np.int64],
-                microphones: NDArray[np.float64], samples_per_metre: float) -> NDArray[np.bool_]:
-    """For each pair (a, b, k) of combinations given their resolved arrivals in channel k,
-    whether the ranges tell which echo is which: both groups fit them better so than with the
-    two arrivals exchanged, by WAY_MARGIN_CHI2. (Where the other three channels place a
-    source poorly along channel k, as for a wall far to one side, they cannot.)"""
-    a, b, k = pairs[:, 0], pairs[:, 1], pairs[:, 2]
-    rows = np.arange(len(pairs))
-    both = np.concatenate([times[a], times[b]])
-    exchanged = both.copy()
-    exchanged[rows, k], exchanged[len(pairs) + rows, k] = times[b, k], times[a, k]
-    spread = np.concatenate([sigmas[a], sigmas[b]])
-    as_resolved = locate(both / samples_per_metre, microphones, spread / samples_per_metre).chi2.reshape(2, -1).sum(axis=0)
-    as_exchanged = locate(exchanged / samples_per_metre, microphones, spread / samples_per_metre).chi2.reshape(2, -1).sum(axis=0)
-    return as_exchanged >= as_resolved + WAY_MARGIN_CHI2
+    resolved = np.zeros((chosen.size, n_channels), dtype=bool)
+    resolved[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = True
+    return _joined(_kept(groups, keep), Groups(result_times[chosen], index[chosen], again, resolved))
 
 
 def _kept(groups: Groups, keep: NDArray[np.int64]) -> Groups:
     """The groups `keep` of `groups`."""
     located = Located(groups.located.positions[keep], groups.located.covariances[keep], groups.located.chi2[keep])
-    return Groups(groups.delays_samples[keep], groups.peak_index[keep], located, groups.resolved[keep], groups.ambiguous[keep])
+    return Groups(groups.delays_samples[keep], groups.peak_index[keep], located, groups.resolved[keep])
 
 
 def _joined(*parts: Groups) -> Groups:
@@ -381,13 +346,15 @@ def _joined(*parts: Groups) -> Groups:
     located = Located(*(np.concatenate([getattr(part.located, name) for part in parts])[order]
                         for name in ("positions", "covariances", "chi2")))
     return Groups(times[order], np.concatenate([part.peak_index for part in parts])[order], located,
-                  np.concatenate([part.resolved for part in parts])[order], np.concatenate([part.ambiguous for part in parts])[order])
+                  np.concatenate([part.resolved for part in parts])[order])
 
 
 #: Where two echoes share the peaks of two or three channels, each shared peak is resolved from
 #: expected arrivals this far (samples) either side of it, each known to SHARED_SIGMA_SAMPLES.
 SHARED_OFFSET_SAMPLES = 0.5
 SHARED_SIGMA_SAMPLES = 1.0
+#: ... and the best way round must fit the ranges better than any other by this much.
+SHARED_MARGIN_CHI2 = 9.0
 
 
 def _with_shared_pairs(
@@ -401,7 +368,7 @@ def _with_shared_pairs(
     echoes together (their own channels' amplitude x path), resolved by `merged_check` into two
     arrivals either way round; of the ways to hand those to the two echoes, the one whose two
     groups fit the ranges best, where both pass the gate and every other way fits worse by
-    WAY_MARGIN_CHI2."""
+    SHARED_MARGIN_CHI2."""
     n_channels, n_peaks = log_strength.shape
     held = np.zeros((n_channels, n_peaks), dtype=bool)
     for ch in range(n_channels):
@@ -443,7 +410,7 @@ def _with_shared_pairs(
         members.extend([a, b])
     if not members:
         return groups
-    return _joined(groups, *(Groups(way[1], index[[a, b]], way[2], np.stack([way[3], way[3]]), np.zeros((2, n_channels), dtype=bool))
+    return _joined(groups, *(Groups(way[1], index[[a, b]], way[2], np.stack([way[3], way[3]]))
                              for way, (a, b) in zip(accepted, np.array(members).reshape(-1, 2))))
 
 
@@ -456,7 +423,7 @@ def _best_way(
     (`fits`: for each shared channel, the rows of `resolved`, `spread` and `misfit` that fitted
     a's echo the earlier, then the later), the one whose two groups fit the ranges best: its
     total chi-square, both groups' times (2, M) and where they are, and `shared`; None unless
-    both pass the gate and every other way fits worse by WAY_MARGIN_CHI2."""
+    both pass the gate and every other way fits worse by SHARED_MARGIN_CHI2."""
     channels = np.flatnonzero(shared)
     n_ways = 2**channels.size
     both = np.tile(np.stack([times_a, times_b]), (n_ways, 1, 1))  # (ways, 2, M)
@@ -476,7 +443,7 @@ def _best_way(
     total = np.where(worst <= 1.0, chi2.sum(axis=1), np.inf)
     ranked = np.argsort(total)
     w = int(ranked[0])
-    if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + WAY_MARGIN_CHI2):
+    if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2):
         return None
     rows = slice(2 * w, 2 * w + 2)
     return float(total[w]), both[w], Located(located.positions[rows], located.covariances[rows], located.chi2[rows]), shared
@@ -751,5 +718,4 @@ def _empty_groups(n_channels: int) -> Groups:
         peak_index=np.zeros((0, n_channels), dtype=np.int64),
         located=Located(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)),
         resolved=np.zeros((0, n_channels), dtype=bool),
-        ambiguous=np.zeros((0, n_channels), dtype=bool),
     )

@@ -248,33 +248,6 @@ def test_floor_and_ceiling_three_microphones_hear_as_one_peak_are_both_heard():
     assert invented <= 5
 
 
-def test_two_echoes_the_other_channels_cannot_tell_apart_are_not_handed_out_by_chance():
-    """Seed 7, pose 9 of the hybrid band-limited benchmark, in image sources alone: two walls
-    3.69 and 3.77 m away whose echoes the first microphone hears 1.3 samples apart, as one
-    peak. Its two resolved arrivals fit the ranges about as well either way round (the other
-    three channels place one wall's image 18 samples wide along that microphone), so which is
-    which is unknown; handed out by the priors, they were swapped in 4 of these 8 noise draws,
-    each wall heard usable and 4.7-5.4 degrees off. Known only to their separation there,
-    neither is so heard now (a merged peak two groups share, unresolved, still leaves both
-    some 2-2.7 degrees off in 3 of the 8)."""
-    from sim.engines import HybridEngine, transducer_band
-
-    dims, pose = np.array([9.49533979, 6.86628541, 3.82608534]), Pose(5.808797932352728, 3.772294938123687, 1.2109552821571299,
-                                                                      -1.6368375512392184)
-    normals, offsets = true_walls(ShoeboxRoom(dims), pose)
-    body = transducers(pose)
-    worst = 0.0
-    for draw in range(8):
-        rng = np.random.default_rng(draw)
-        rirs = HybridEngine(tuple(dims), 0.2, 0.1, rays=0).rirs(body.source, body.microphones, FS, C, None, rng)
-        recording = record(fold_to_period(transducer_band(rirs, FS, (300.0, 8000.0)), MLS15.size), MLS15, snr_db=30.0, rng=rng)
-        for o in observe_recording(recording, MLS15):
-            wall, angle, error = match(o, normals, offsets)
-            if o.first_order_confidence >= 0.5 and wall in (1, 2) and abs(error) < 0.1:
-                worst = max(worst, angle)
-    assert worst < 3.5
-
-
 def test_a_chance_group_gives_up_a_walls_peak_where_it_can_take_a_free_one():
     """Seed 3, pose 29 of the hybrid band-limited benchmark, by hand: the floor's echo is
     peaks (2, 1, 1, 1) of the four channels and the ceiling's (1, 2, 2, 2); the floor's first
