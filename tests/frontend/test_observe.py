@@ -248,6 +248,34 @@ def test_floor_and_ceiling_three_microphones_hear_as_one_peak_are_both_heard():
     assert invented <= 5
 
 
+@pytest.mark.xfail(strict=True, reason="two echoes merged at one microphone handed out swapped where the other channels "
+                   "cannot tell which is which; a test on the ranges with the arrivals exchanged does not pick such pairs "
+                   "out (docs/development.md, session 10)")
+def test_two_echoes_the_other_channels_cannot_tell_apart_are_not_handed_out_swapped():
+    """Seed 7, pose 9 of the hybrid band-limited benchmark, in image sources alone: two walls
+    3.69 and 3.77 m away whose echoes the first microphone hears 1.3 samples apart, as one
+    peak. The merged pair resolves it into both arrivals but, in 4 of these 8 noise draws,
+    hands them out swapped: wall 1's other three channels place its arrival there to 18
+    samples, wall 2's to 2.4, and both walls are heard usable 4.7-5.4 degrees off. (A merged
+    peak the two groups share unresolved leaves both some 2-2.7 degrees off in 3 others.)"""
+    from sim.engines import HybridEngine, transducer_band
+
+    dims, pose = np.array([9.49533979, 6.86628541, 3.82608534]), Pose(5.808797932352728, 3.772294938123687, 1.2109552821571299,
+                                                                      -1.6368375512392184)
+    normals, offsets = true_walls(ShoeboxRoom(dims), pose)
+    body = transducers(pose)
+    worst = 0.0
+    for draw in range(8):
+        rng = np.random.default_rng(draw)
+        rirs = HybridEngine(tuple(dims), 0.2, 0.1, rays=0).rirs(body.source, body.microphones, FS, C, None, rng)
+        recording = record(fold_to_period(transducer_band(rirs, FS, (300.0, 8000.0)), MLS15.size), MLS15, snr_db=30.0, rng=rng)
+        for o in observe_recording(recording, MLS15):
+            wall, angle, error = match(o, normals, offsets)
+            if o.first_order_confidence >= 0.5 and wall in (1, 2) and abs(error) < 0.1:
+                worst = max(worst, angle)
+    assert worst < 3.5
+
+
 def test_a_chance_group_gives_up_a_walls_peak_where_it_can_take_a_free_one():
     """Seed 3, pose 29 of the hybrid band-limited benchmark, by hand: the floor's echo is
     peaks (2, 1, 1, 1) of the four channels and the ceiling's (1, 2, 2, 2); the floor's first
