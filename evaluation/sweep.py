@@ -219,7 +219,7 @@ def run_sweep(tasks: list[dict[str, Any]], out: Path, *, workers: int = 2, sched
     if remaining:
         try:
             if scheduler is None:
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")  # any free port
                 client = Client(cluster)
             else:
                 cluster, client = None, Client(scheduler, timeout="10s")

@@ -34,9 +34,18 @@ def reports(out) -> dict[int, dict]:
 
 @pytest.fixture(scope="module")
 def local_run(tmp_path_factory):
+    """A two-worker sweep, run while something else holds Dask's usual dashboard port 8787 (a
+    user's own cluster or notebook): the sweep's cluster takes any free port, warning nothing."""
     out = tmp_path_factory.mktemp("sweeps") / "local"
-    assert main(["sweep", "--rooms", "2", "--seeds", "1", "--snr-db", "none,30", *QUICK, "--workers", "2",
-                 "--out", str(out)]) == 0
+    with socket.socket() as holder:
+        holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            holder.bind(("0.0.0.0", 8787))
+            holder.listen()
+        except OSError:
+            pass  # held already
+        assert main(["sweep", "--rooms", "2", "--seeds", "1", "--snr-db", "none,30", *QUICK, "--workers", "2",
+                     "--out", str(out)]) == 0
     return out
 
 
