@@ -57,6 +57,10 @@ MERGE_SIGMAS = 3.0
 #: Timing spread (samples) of the merged peak's channel while the other three channels locate
 #: each of a pair's two echoes (and say where it arrives there).
 SET_ASIDE_SIGMA_SAMPLES = 1e3
+#: Two echoes resolved from one merged peak are told apart where their two groups fit the
+#: ranges worse with the arrivals exchanged by at least this chi-square (a standard deviation:
+#: about as well, it is a coin's toss). Else which is which is unknown.
+EXCHANGE_MARGIN_CHI2 = 1.0
 #: Largest ratio of amplitude x path between the channels of one group, noise aside.
 AMPLITUDE_SPREAD = 1.25
 #: Spread (of the log) of amplitude x path across one source's channels, noise aside: what
@@ -119,12 +123,16 @@ class Groups:
     resolved : (G, M) bool array
         The channel whose peak held this group's echo merged with another group's, its time
         there resolved from that peak (see `group_consistent`'s `merged_check`).
+    ambiguous : (G, M) bool array
+        Such a channel where the ranges could not tell which of the two arrivals is this
+        group's: its time there is known only to their separation.
     """
 
     delays_samples: NDArray[np.float64]
     peak_index: NDArray[np.int64]
     located: Located
     resolved: NDArray[np.bool_]
+    ambiguous: NDArray[np.bool_]
 
     def __len__(self) -> int:
         return int(self.delays_samples.shape[0])
@@ -167,7 +175,10 @@ def group_consistent(
         peak into their two echoes: two walls nearly as far away, heard by one microphone at
         one time. Each is located again with its time there. (Each combination is a group
         already or of peaks no group holds but one made of the two's peaks alone, a chimera
-        of the two, which they replace.)
+        of the two, which they replace.) Where the ranges cannot tell which of the two arrivals
+        is which echo's (the other three channels place one poorly along that channel, as a
+        wall far to one side), each is given their separation as its spread there, and the
+        channel is `Groups.ambiguous`.
     """
     n_channels = len(delays_samples)
     spacing = np.linalg.norm(microphones[:, None, :] - microphones[None, :, :], axis=-1) * samples_per_metre
@@ -238,7 +249,8 @@ def group_consistent(
         result.positions[relocate] = again.positions
         result.covariances[relocate] = again.covariances
         result.chi2[relocate] = again.chi2
-    groups = Groups(times[order], index[order], result, np.zeros((order.size, n_channels), dtype=bool))
+    unresolved = np.zeros((order.size, n_channels), dtype=bool)
+    groups = Groups(times[order], index[order], result, unresolved, unresolved.copy())
     if merged_check is None or feasible is None:
         return groups
     # log(amplitude x path) of every peak, by channel and peak (0 where a channel has fewer)
@@ -326,17 +338,40 @@ def _with_merged_pairs(
     if not accepted:
         return groups
     chosen = pairs[accepted][:, :2].reshape(-1)
+    told = _told_apart(result_times, result_sigmas, pairs[accepted], microphones, samples_per_metre)
+    for (a, b, k), certain in zip(pairs[accepted], told):
+        if not certain:  # either echo may be either arrival: each is known to their separation
+            apart = abs(result_times[a, k] - result_times[b, k])
+            result_sigmas[a, k], result_sigmas[b, k] = max(result_sigmas[a, k], apart), max(result_sigmas[b, k], apart)
     again = locate(result_times[chosen] / samples_per_metre, microphones, result_sigmas[chosen] / samples_per_metre)
     keep = np.setdiff1d(np.arange(len(groups)), np.array(sorted(dropped), dtype=np.int64))
-    resolved = np.zeros((chosen.size, n_channels), dtype=bool)
-    resolved[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = True
-    return _joined(_kept(groups, keep), Groups(result_times[chosen], index[chosen], again, resolved))
+    resolved, ambiguous = np.zeros((chosen.size, n_channels), dtype=bool), np.zeros((chosen.size, n_channels), dtype=bool)
+    resolved[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = np.repeat(told, 2)
+    ambiguous[np.arange(chosen.size), np.repeat(pairs[accepted][:, 2], 2)] = np.repeat(~told, 2)
+    return _joined(_kept(groups, keep), Groups(result_times[chosen], index[chosen], again, resolved, ambiguous))
+
+
+def _told_apart(times: NDArray[np.float64], sigmas: NDArray[np.float64], pairs: NDArray[np.int64],
+                microphones: NDArray[np.float64], samples_per_metre: float) -> NDArray[np.bool_]:
+    """For each pair (a, b, k) of combinations given their resolved arrivals in channel k,
+    whether the ranges tell which echo is which: with the two arrivals exchanged, both groups
+    fit them worse by EXCHANGE_MARGIN_CHI2. (Where the other three channels place a source
+    poorly along channel k, as for a wall far to one side, they cannot.)"""
+    a, b, k = pairs[:, 0], pairs[:, 1], pairs[:, 2]
+    rows = np.arange(len(pairs))
+    both = np.concatenate([times[a], times[b]])
+    exchanged = both.copy()
+    exchanged[rows, k], exchanged[len(pairs) + rows, k] = times[b, k], times[a, k]
+    spread = np.concatenate([sigmas[a], sigmas[b]])
+    as_resolved = locate(both / samples_per_metre, microphones, spread / samples_per_metre).chi2
+    as_exchanged = locate(exchanged / samples_per_metre, microphones, spread / samples_per_metre).chi2
+    return (as_exchanged - as_resolved).reshape(2, -1).sum(axis=0) >= EXCHANGE_MARGIN_CHI2
 
 
 def _kept(groups: Groups, keep: NDArray[np.int64]) -> Groups:
     """The groups `keep` of `groups`."""
     located = Located(groups.located.positions[keep], groups.located.covariances[keep], groups.located.chi2[keep])
-    return Groups(groups.delays_samples[keep], groups.peak_index[keep], located, groups.resolved[keep])
+    return Groups(groups.delays_samples[keep], groups.peak_index[keep], located, groups.resolved[keep], groups.ambiguous[keep])
 
 
 def _joined(*parts: Groups) -> Groups:
@@ -346,7 +381,7 @@ def _joined(*parts: Groups) -> Groups:
     located = Located(*(np.concatenate([getattr(part.located, name) for part in parts])[order]
                         for name in ("positions", "covariances", "chi2")))
     return Groups(times[order], np.concatenate([part.peak_index for part in parts])[order], located,
-                  np.concatenate([part.resolved for part in parts])[order])
+                  np.concatenate([part.resolved for part in parts])[order], np.concatenate([part.ambiguous for part in parts])[order])
 
 
 #: Where two echoes share the peaks of two or three channels, each shared peak is resolved from
@@ -410,7 +445,7 @@ def _with_shared_pairs(
         members.extend([a, b])
     if not members:
         return groups
-    return _joined(groups, *(Groups(way[1], index[[a, b]], way[2], np.stack([way[3], way[3]]))
+    return _joined(groups, *(Groups(way[1], index[[a, b]], way[2], np.stack([way[3], way[3]]), np.zeros((2, n_channels), dtype=bool))
                              for way, (a, b) in zip(accepted, np.array(members).reshape(-1, 2))))
 
 
@@ -718,4 +753,5 @@ def _empty_groups(n_channels: int) -> Groups:
         peak_index=np.zeros((0, n_channels), dtype=np.int64),
         located=Located(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)),
         resolved=np.zeros((0, n_channels), dtype=bool),
+        ambiguous=np.zeros((0, n_channels), dtype=bool),
     )

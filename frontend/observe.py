@@ -316,8 +316,9 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # an echo bent by an unresolved neighbour gives a less certain wall, unless one channel
     # alone was bent and the other three, which the grouping then located it from, fix the
     # wall's direction to within `bent_angle_sigma_deg` (a merged peak resolved into its two
-    # echoes bends neither)
-    bent_channels = np.sum([blended[ch][groups.peak_index[:, ch]] & ~groups.resolved[:, ch] for ch in range(h.shape[0])], axis=0)
+    # echoes bends neither, unless which is which is unknown)
+    bent_channels = np.sum([(blended[ch][groups.peak_index[:, ch]] & ~groups.resolved[:, ch]) | groups.ambiguous[:, ch]
+                            for ch in range(h.shape[0])], axis=0)
     poorly_fixed = angle_sigmas_deg(normals, offsets, covariances) > settings.bent_angle_sigma_deg
     bent = (bent_channels >= 2) | ((bent_channels == 1) & poorly_fixed)
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)

@@ -248,16 +248,15 @@ def test_floor_and_ceiling_three_microphones_hear_as_one_peak_are_both_heard():
     assert invented <= 5
 
 
-@pytest.mark.xfail(strict=True, reason="two echoes merged at one microphone handed out swapped where the other channels "
-                   "cannot tell which is which; a test on the ranges with the arrivals exchanged does not pick such pairs "
-                   "out (docs/development.md, session 10)")
-def test_two_echoes_the_other_channels_cannot_tell_apart_are_not_handed_out_swapped():
+def test_two_echoes_the_other_channels_cannot_tell_apart_are_not_handed_out_by_chance():
     """Seed 7, pose 9 of the hybrid band-limited benchmark, in image sources alone: two walls
     3.69 and 3.77 m away whose echoes the first microphone hears 1.3 samples apart, as one
-    peak. The merged pair resolves it into both arrivals but, in 4 of these 8 noise draws,
-    hands them out swapped: wall 1's other three channels place its arrival there to 18
-    samples, wall 2's to 2.4, and both walls are heard usable 4.7-5.4 degrees off. (A merged
-    peak the two groups share unresolved leaves both some 2-2.7 degrees off in 3 others.)"""
+    peak. Its two resolved arrivals fit the ranges about as well either way round (the other
+    three channels place one wall's image 18 samples wide along that microphone), so which is
+    which is unknown; handed out by the priors, they were swapped in 4 of these 8 noise draws,
+    each wall heard usable and 4.7-5.4 degrees off. Known only to their separation there,
+    neither is so heard now (a merged peak two groups share, unresolved, still leaves both
+    some 2-2.7 degrees off in 3 of the 8)."""
     from sim.engines import HybridEngine, transducer_band
 
     dims, pose = np.array([9.49533979, 6.86628541, 3.82608534]), Pose(5.808797932352728, 3.772294938123687, 1.2109552821571299,
