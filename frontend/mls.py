@@ -200,9 +200,10 @@ def has_fast_transform(sequence: ArrayLike) -> bool:
 
 @njit(cache=True)
 def _hadamard_correlation(y, window, gather, rir_samples):
-    """The first `rir_samples` lags of each row's circular correlation with the MLS, floor
-    removed (see `_remove_floor`): scattered by `window`, Walsh-Hadamard transformed in
-    place, read out through `gather`."""
+    """The first `rir_samples` lags of each row's circular correlation z with the MLS,
+    scattered by `window`, Walsh-Hadamard transformed in place and read out through `gather`,
+    floor removed: the MLS autocorrelation is N at lag 0 and -1 elsewhere, so z = (N + 1) h -
+    sum(h), and sum(z) = sum(h) gives h = (z + sum(z)) / (N + 1) exactly."""
     rows, n = y.shape
     size = n + 1
     out = np.empty((rows, rir_samples))
