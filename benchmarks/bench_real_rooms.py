@@ -135,8 +135,8 @@ def main(poses: int, seeds: list[int], only: str = "") -> None:
     for name, world in WORLDS.items():
         if only and only not in name:
             continue
-        found, near, offsets, angles, false, images, first_times = 0, 0, [], [], 0, 0, []
-        recordings: list[np.ndarray] = []
+        found, near, offsets, angles, false, images, first_times, times = 0, 0, [], [], 0, 0, [], []
+        recordings: list[np.ndarray] = []  # one seed's, timed again once its poses are heard
         refused: list[str] = []
         for seed, index, room, pose in cases:
             engine = world.engine(room)
@@ -182,7 +182,9 @@ def main(poses: int, seeds: list[int], only: str = "") -> None:
             within = {w for w in range(6) if distances[w] <= NEAR_M}
             near += len(within)
             found += len(within & matched)
-        times = [_timed_ms(lambda: _hear(world, recording, sequence)) for recording in recordings]  # the kernels loaded
+            if index == poses - 1:  # the seed's last pose: its recordings timed again, the kernels loaded
+                times.extend(_timed_ms(lambda: _hear(world, recording, sequence)) for recording in recordings)
+                recordings.clear()
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
         print(f"{name:52s}: walls within 4 m heard usable {100 * found / max(near, 1):5.1f} % ({found} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
