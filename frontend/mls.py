@@ -246,5 +246,20 @@ def deconvolve_hadamard(
     permutations = _hadamard_permutations(s.tobytes())
     if permutations is None:
         raise AcousticSlamError("the fast Hadamard transform needs a +-1 MLS of length 2^m - 1 (an m-sequence)")
+    return _by_transform(y, s, permutations, rir_samples)
+
+
+def deconvolve_fastest(recording: ArrayLike, sequence: ArrayLike, *, rir_samples: int | None = None) -> NDArray[np.float64]:
+    """`deconvolve_hadamard` where `sequence` is an m-sequence, else `deconvolve` (the sequence
+    looked at once)."""
+    y, s = _check_period(recording, sequence, rir_samples)
+    permutations = _hadamard_permutations(s.tobytes())
+    if permutations is None:
+        return deconvolve(y, s, rir_samples=rir_samples)
+    return _by_transform(y, s, permutations, rir_samples)
+
+
+def _by_transform(y: NDArray[np.float64], s: NDArray[np.float64], permutations: tuple[NDArray[np.int64], NDArray[np.int64]],
+                  rir_samples: int | None) -> NDArray[np.float64]:
     window, gather = permutations
     return _hadamard_correlation(np.ascontiguousarray(y), window, gather, s.size if rir_samples is None else int(rir_samples))

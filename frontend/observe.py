@@ -23,7 +23,7 @@ from frontend.errors import AcousticSlamError
 from frontend.grouping import AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
 from frontend.images import explained_kernel, partner_images
 from frontend.localization import locate_thesis
-from frontend.mls import deconvolve, deconvolve_hadamard, has_fast_transform
+from frontend.mls import deconvolve_fastest
 from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, stands_out
 from frontend.pulse import HALF_WIDTH, fit_merged_pulses, timing_information
 from frontend.settings import FrontendMethod, FrontendSettings
@@ -178,10 +178,8 @@ def impulse_responses(recording: ArrayLike, excitation: ExcitationSignal) -> NDA
         return np.asarray(recording, dtype=np.float64)
     if isinstance(excitation, Sweep):
         return deconvolve_sweep(recording, excitation, RESPONSE_SAMPLES)
-    samples = min(RESPONSE_SAMPLES, np.asarray(excitation).size)
-    if has_fast_transform(excitation):  # an m-sequence: the fast transform, exact and quicker
-        return deconvolve_hadamard(recording, excitation, rir_samples=samples)
-    return deconvolve(recording, excitation, rir_samples=samples)
+    # an m-sequence by the fast transform, exact and quicker; any other sequence by FFT
+    return deconvolve_fastest(recording, excitation, rir_samples=min(RESPONSE_SAMPLES, np.asarray(excitation).size))
 
 
 def observe_recording(
