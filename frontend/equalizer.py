@@ -49,7 +49,22 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> t
     bandwidth = min(2.0 * top, 1.0)
     amplitude = np.sqrt(power.max(axis=1, keepdims=True))
     delays = np.asarray(direct_delays, dtype=np.float64)[:, None]
-    target = np.where(frequency <= top, 1.0, 0.0) * amplitude * np.exp(-2j * np.pi * frequency * delays) / bandwidth
+    target = np.where(frequency <= top, 1.0, 0.0) * amplitude * _delay_spectrum(delays, frequency.size, n) / bandwidth
     gain = target * np.conj(direct) / (power + REGULARIZATION * power.max(axis=1, keepdims=True))
     out = scipy.fft.irfft(spectra * gain.astype(np.complex64), n, axis=1).astype(np.float64)
     return out, bandwidth
+
+
+#: `_delay_spectrum` takes the exponential at this many bins a block and once a block.
+RAMP_BLOCK = 64
+
+
+def _delay_spectrum(delays: NDArray[np.float64], n_bins: int, n: int) -> NDArray[np.complex128]:
+    """exp(-2 pi i k delay / n) for bins k = 0 .. n_bins - 1, one row per delay (M, 1): as the
+    product of the exponential at the block's first bin and at the bin within the block, a
+    few rounding units from the exponential taken at every bin (which costs half of
+    `equalize`), far below the single precision the filter is applied in."""
+    blocks = -(-n_bins // RAMP_BLOCK)
+    coarse = np.exp(-2j * np.pi * delays * (RAMP_BLOCK * np.arange(blocks)) / n)  # (M, blocks)
+    fine = np.exp(-2j * np.pi * delays * np.arange(RAMP_BLOCK) / n)  # (M, RAMP_BLOCK)
+    return (coarse[:, :, None] * fine[:, None, :]).reshape(len(delays), -1)[:, :n_bins]

@@ -92,15 +92,31 @@ def partner_images(virtual_source: NDArray[np.float64], source: NDArray[np.float
     mirrored in A then B (B bisects the loudspeaker's image in A and the echo's), or in B then
     A (B's image is the echo's mirrored in A)."""
     p = np.asarray(planes, dtype=np.float64)
-    a = p.reshape(-1, 4)
-    normals, offsets = a[:, :3], a[:, 3]
-    in_a = source[None, :] - 2.0 * (normals @ source + offsets)[:, None] * normals
-    normal = virtual_source[None, :] - in_a
-    normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    midpoint = 0.5 * (in_a + virtual_source[None, :])
-    # the loudspeaker mirrored in the bisector (normal, -normal . midpoint)
-    across = np.sum(normal * (source[None, :] - midpoint), axis=1)
-    via_b = source[None, :] - 2.0 * across[:, None] * normal
-    echo_in_a = virtual_source[None, :] - 2.0 * (normals @ virtual_source + offsets)[:, None] * normals
-    pairs = np.stack([via_b, echo_in_a], axis=1)
+    a = np.ascontiguousarray(p.reshape(-1, 4))
+    pairs = partner_kernel(np.ascontiguousarray(virtual_source, dtype=np.float64), np.ascontiguousarray(source, dtype=np.float64), a)
     return pairs.reshape(p.shape[:-1] + (2, 3))
+
+
+@njit(cache=True)
+def partner_kernel(virtual, source, planes):
+    """`partner_images` of K planes (K, 4): (K, 2, 3)."""
+    pairs = np.empty((planes.shape[0], 2, 3))
+    in_a, normal = np.empty(3), np.empty(3)
+    for k in range(planes.shape[0]):
+        side = (planes[k, 0] * source[0] + planes[k, 1] * source[1] + planes[k, 2] * source[2]) + planes[k, 3]
+        echo_side = (planes[k, 0] * virtual[0] + planes[k, 1] * virtual[1] + planes[k, 2] * virtual[2]) + planes[k, 3]
+        length = 0.0
+        for axis in range(3):
+            in_a[axis] = source[axis] - 2.0 * side * planes[k, axis]
+            normal[axis] = virtual[axis] - in_a[axis]
+            length += normal[axis] * normal[axis]
+        length = max(np.sqrt(length), 1e-12)
+        # the loudspeaker mirrored in the bisector of its image in A and the echo's
+        across = 0.0
+        for axis in range(3):
+            normal[axis] /= length
+            across += normal[axis] * (source[axis] - 0.5 * (in_a[axis] + virtual[axis]))
+        for axis in range(3):
+            pairs[k, 0, axis] = source[axis] - 2.0 * across * normal[axis]
+            pairs[k, 1, axis] = virtual[axis] - 2.0 * echo_side * planes[k, axis]
+    return pairs

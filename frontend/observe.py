@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
 from frontend.grouping import AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
-from frontend.images import explained_kernel, partner_images
+from frontend.images import explained_kernel, partner_kernel
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve_fastest
 from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, stands_out
@@ -423,7 +423,7 @@ class FoundPeaks:
     samples_per_metre: float
 
     @functools.cached_property
-    def _flat(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    def flat(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
         """Every channel's delays and strengths end to end, and where each channel starts."""
         starts = np.concatenate([[0], np.cumsum([d.size for d in self.delays])]).astype(np.int64)
         return np.concatenate(self.delays).astype(np.float64), np.concatenate(self.strengths).astype(np.float64), starts
@@ -434,7 +434,7 @@ class FoundPeaks:
         shifted alike by at most `shift_samples`."""
         points = np.asarray(images, dtype=np.float64).reshape(-1, 3)
         arrivals = np.linalg.norm(points[:, None, :] - self.microphones[None, :, :], axis=2) * self.samples_per_metre
-        return bool(_echo_in_every_channel(*self._flat, arrivals, float(strength), float(shift_samples), PARTNER_TOLERANCE_SAMPLES))
+        return bool(_echo_in_every_channel(*self.flat, arrivals, float(strength), float(shift_samples), PARTNER_TOLERANCE_SAMPLES))
 
 
 @njit(cache=True)
@@ -477,27 +477,37 @@ def _first_order_confidence(
     signed = points @ normals.T + offsets[None, :]  # [j, i]: wall j's point against plane i
     phantom = np.any((signed < -settings.behind_tolerance_m) & (offsets[None, :] < offsets[:, None]), axis=1)
     if settings.image_tolerance_m is not None:
-        planes = np.column_stack([normals, offsets])
-        explainers: list[int] = []  # walls not explained so far, shortest path first
         path = np.linalg.norm(virtual - source[None, :], axis=1)
         # the walls' own angle errors move a mirrored image in proportion to its path
         tolerance = np.maximum(settings.image_tolerance_m, IMAGE_TOLERANCE_PER_PATH * path)
-        for g in np.argsort(path):
-            if phantom[g]:
-                continue
-            nearest = planes[explainers[:MAX_EXPLAINERS]]
-            # (`images.explained_as_image`, its kernel called directly: this loop runs per group)
-            if len(explainers) >= 2 and explained_kernel(
-                virtual[g : g + 1], source[None, :], nearest[:, :3].copy(), nearest[:, 3].copy(), tolerance[g : g + 1], 3
-            )[0]:
-                phantom[g] = True
-            elif _off_unheard_wall(
-                virtual[g], source, nearest, path[g], strengths[g], tolerance[g], found, float(np.sqrt(np.trace(covariances[g])))
-            ):
-                phantom[g] = True
-            else:
-                explainers.append(int(g))
+        spreads = np.sqrt(np.trace(covariances, axis1=1, axis2=2))
+        _images_in_scan(np.argsort(path), phantom, np.ascontiguousarray(virtual), np.ascontiguousarray(source, dtype=np.float64),
+                        np.ascontiguousarray(np.column_stack([normals, offsets])), tolerance, path, np.ascontiguousarray(strengths, dtype=np.float64),
+                        spreads, *found.flat, found.microphones, found.samples_per_metre)
     return np.where(phantom, settings.phantom_confidence, 1.0)
+
+
+@njit(cache=True)
+def _images_in_scan(order, phantom, virtual, source, planes, tolerance, path, strengths, spreads, delays, found_strengths,
+                    starts, microphones, samples_per_metre):
+    """`_first_order_confidence`'s image test, shortest path first, marking `phantom` in place:
+    an echo explained as an image of two or three walls not explained so far (the nearest
+    MAX_EXPLAINERS), or `_off_unheard_wall`, is a phantom; any other explains the later ones."""
+    explainers = np.empty(order.size, dtype=np.int64)
+    n_explainers = 0
+    for g in order:
+        if phantom[g]:
+            continue
+        nearest = planes[explainers[: min(n_explainers, MAX_EXPLAINERS)]]
+        if n_explainers >= 2 and explained_kernel(virtual[g : g + 1], source.reshape(1, 3), nearest[:, :3].copy(),
+                                                  nearest[:, 3].copy(), tolerance[g : g + 1], 3)[0]:
+            phantom[g] = True
+        elif _off_unheard_kernel(virtual[g], source, nearest, path[g], strengths[g], tolerance[g], spreads[g], delays,
+                                 found_strengths, starts, microphones, samples_per_metre):
+            phantom[g] = True
+        else:
+            explainers[n_explainers] = g
+            n_explainers += 1
 
 
 def _off_unheard_wall(
@@ -507,9 +517,25 @@ def _off_unheard_wall(
     """Whether the echo is the loudspeaker mirrored in one of `walls` and in a wall whose own,
     shorter, echo the response holds though the scan did not hear it; `spread_m` is the
     standard deviation of the echo's image source (the root of its covariance's trace)."""
-    if len(walls) == 0:
+    return bool(_off_unheard_kernel(
+        np.asarray(virtual, dtype=np.float64), np.asarray(source, dtype=np.float64), np.ascontiguousarray(walls, dtype=np.float64).reshape(-1, 4),
+        float(path), float(strength), float(tolerance_m), float(spread_m), *found.flat, found.microphones, found.samples_per_metre))
+
+
+@njit(cache=True)
+def _off_unheard_kernel(virtual, source, walls, path, strength, tolerance, spread, delays, strengths, starts, microphones,
+                        samples_per_metre):
+    """`_off_unheard_wall` on `FoundPeaks.flat`."""
+    if walls.shape[0] == 0:
         return False
-    shift = PARTNER_TOLERANCE_SAMPLES + max(PARTNER_SHIFT_PER_PATH * path, PARTNER_SPREAD_SIGMAS * spread_m) * found.samples_per_metre
-    partners = partner_images(virtual, source, np.asarray(walls)).reshape(-1, 3)  # wall by wall, two each
-    shorter = partners[np.linalg.norm(partners - source[None, :], axis=1) < path - tolerance_m]
-    return shorter.size > 0 and found.echo_of(shorter, PARTNER_STRENGTH * strength, shift)
+    shift = PARTNER_TOLERANCE_SAMPLES + max(PARTNER_SHIFT_PER_PATH * path, PARTNER_SPREAD_SIGMAS * spread) * samples_per_metre
+    partners = partner_kernel(virtual, source, walls).reshape(-1, 3)  # wall by wall, two each
+    arrivals = np.empty((partners.shape[0], microphones.shape[0]))
+    n_shorter = 0
+    for k in range(partners.shape[0]):
+        if np.sqrt(np.sum((partners[k] - source) ** 2)) < path - tolerance:
+            for mic in range(microphones.shape[0]):
+                arrivals[n_shorter, mic] = np.sqrt(np.sum((partners[k] - microphones[mic]) ** 2)) * samples_per_metre
+            n_shorter += 1
+    return n_shorter > 0 and _echo_in_every_channel(delays, strengths, starts, arrivals[:n_shorter], PARTNER_STRENGTH * strength,
+                                                    shift, PARTNER_TOLERANCE_SAMPLES)

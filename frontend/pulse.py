@@ -158,8 +158,10 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
     """Joint Gauss-Newton on (A, tau) of a cluster's pulses (t, a updated in place), each on
     the 5 samples around its centre: round(tau) as it moves, or, `pinned`, the given centres,
     tau kept within half a sample of them. Returns the residual energy over the cluster's
-    samples and each pulse's share of it (on its own support)."""
+    samples, each pulse's share of it (on its own support), and whether a centre ever moved
+    from the one given (if not, the fit is the pinned one)."""
     m = t.size
+    moved = False
     g, slope, support = np.empty((m, size)), np.empty((m, size)), np.empty((m, size))
     jacobian, residual = np.empty((2 * m, size)), np.empty(size)
     normal, step = np.empty((2 * m, 2 * m)), np.empty(2 * m)
@@ -167,6 +169,7 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
     for iteration in range(CLUSTER_ITERATIONS + 1):
         if not pinned:
             for i in range(m):
+                moved = moved or centres[i] != np.rint(t[i])
                 centres[i] = np.rint(t[i])
         _cluster_pulses(first, size, t, centres, bandwidth, g, slope, support)
         # each pulse lives on its support alone: sums run over supports and their overlaps
@@ -206,7 +209,7 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
         energy += residual[j] * residual[j]
         for i in range(m):
             share[i] += support[i, j] * residual[j] * residual[j]
-    return energy, share
+    return energy, share, moved
 
 
 @njit(cache=True)
@@ -224,12 +227,14 @@ def _fit_cluster(rir, t, a, bandwidth):
         centres[i] = np.rint(t[i])
     first = int(np.min(centres)) - HALF_WIDTH - 1  # a sample to spare each side: a support may move out
     size = int(np.max(centres)) + HALF_WIDTH + 1 - first + 1
-    held_t, held_a, held_centres = start_t.copy(), start_a.copy(), centres.copy()
-    held_energy, held_share = _joint_fit(rir, held_t, held_a, held_centres, bandwidth, first, size, True)
-    energy, share = _joint_fit(rir, t, a, centres, bandwidth, first, size, False)
-    if held_energy < energy:
-        energy, share, centres = held_energy, held_share, held_centres
-        t[:], a[:] = held_t, held_a
+    held_centres = centres.copy()
+    energy, share, moved = _joint_fit(rir, t, a, centres, bandwidth, first, size, False)
+    if moved:  # else the held fit is this one
+        held_t, held_a = start_t.copy(), start_a.copy()
+        held_energy, held_share, _ = _joint_fit(rir, held_t, held_a, held_centres, bandwidth, first, size, True)
+        if held_energy < energy:
+            energy, share, centres = held_energy, held_share, held_centres
+            t[:], a[:] = held_t, held_a
     for i in range(m):
         if abs(t[i] - centres[i]) <= AMBIGUOUS_FRACTION:
             continue
@@ -238,7 +243,7 @@ def _fit_cluster(rir, t, a, bandwidth):
         trial_t, trial_a = t.copy(), a.copy()
         trial_t[i] = min(max(start_t[i], other[i] - 0.5), other[i] + 0.5)
         trial_a[i] = start_a[i]
-        trial_energy, trial_share = _joint_fit(rir, trial_t, trial_a, other, bandwidth, first, size, True)
+        trial_energy, trial_share, _ = _joint_fit(rir, trial_t, trial_a, other, bandwidth, first, size, True)
         if trial_energy < energy:
             energy, share, centres = trial_energy, trial_share, other
             t[:], a[:] = trial_t, trial_a
