@@ -206,12 +206,10 @@ def group_consistent(
     ratio = strength / strength.min(axis=1, keepdims=True)
     echoes = np.where(ratio >= MERGED_AMPLITUDE_RATIO, np.clip(np.rint(ratio), 2, MAX_MERGED), 1)
     single = np.log(strength / echoes)
-    allowed = np.full(single.shape[:1] + (n_channels, n_channels), np.log(AMPLITUDE_SPREAD))
     relative = np.zeros(single.shape)
     if amplitude_sigmas is not None:
         relative = np.stack([amplitude_sigmas[ch][index[:, ch]] for ch in range(n_channels)], axis=1) / np.maximum(amps, 1e-300)
-        allowed = allowed + AMPLITUDE_SIGMAS * np.hypot(relative[:, :, None], relative[:, None, :])
-    consistent = np.all(np.abs(single[:, :, None] - single[:, None, :]) <= allowed, axis=(1, 2))
+    consistent = _amplitudes_agree(single, relative, np.log(AMPLITUDE_SPREAD), AMPLITUDE_SIGMAS)
     # only combinations whose amplitudes agree are located
     index, times, sigmas, echoes = index[consistent], times[consistent], sigmas[consistent], echoes[consistent]
     single, relative = single[consistent], relative[consistent]
@@ -259,6 +257,21 @@ def group_consistent(
         log_strength[channel, : len(delays)] = np.log(np.maximum(np.abs(amplitude) * delays, 1e-300))
     groups = _with_merged_pairs(groups, *feasible, log_strength, microphones, samples_per_metre, merged_check)
     return _with_shared_pairs(groups, *feasible[:3], log_strength, microphones, samples_per_metre, merged_check, chi2_gate)
+
+
+@njit(cache=True)
+def _amplitudes_agree(single, relative, spread, sigmas):
+    """Whether every two channels' log(amplitude x path) of a combination (`single`, (C, M))
+    lie within `spread` plus `sigmas` times their relative amplitude errors together
+    (`relative`, (C, M))."""
+    n_combinations, n_channels = single.shape
+    agree = np.ones(n_combinations, dtype=np.bool_)
+    for c in range(n_combinations):
+        for i in range(n_channels):
+            for j in range(i + 1, n_channels):
+                if not abs(single[c, i] - single[c, j]) <= spread + sigmas * np.hypot(relative[c, i], relative[c, j]):
+                    agree[c] = False
+    return agree
 
 
 class MergedCheck(Protocol):

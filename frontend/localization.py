@@ -113,16 +113,39 @@ def linear_inconsistency(ranges_m: ArrayLike, microphones: ArrayLike) -> tuple[N
     gradient de/dr_i (G, 4). To first order, e / (de/dr_k) is how far range k lies from
     where the other three put its source: the range it would have, were it alone in error."""
     r = np.atleast_2d(np.asarray(ranges_m, dtype=np.float64))
-    mics = np.asarray(microphones, dtype=np.float64)
+    mics = np.ascontiguousarray(microphones, dtype=np.float64)
     if mics.shape[0] != 4 or r.shape[1] != 4:
         raise ValueError("the linear inconsistency takes four microphones")
     solve = np.linalg.inv(2.0 * (mics[1:] - mics[0]))
-    rhs = (np.sum(mics[1:] ** 2, axis=1) - np.sum(mics[0] ** 2))[None, :] - (r[:, 1:] ** 2 - r[:, :1] ** 2)
-    towards = rhs @ solve.T - mics[0]
-    distance = np.linalg.norm(towards, axis=1)
-    along = (towards / np.maximum(distance, 1e-12)[:, None]) @ solve  # u . (dv/d rhs_j)
-    gradient = np.concatenate([(2.0 * r[:, 0] * along.sum(axis=1) - 1.0)[:, None], -2.0 * r[:, 1:] * along], axis=1)
-    return distance - r[:, 0], gradient
+    return _linear_inconsistency(np.ascontiguousarray(r), mics, np.ascontiguousarray(solve))
+
+
+@njit(cache=True)
+def _linear_inconsistency(r, mics, solve):
+    """`linear_inconsistency` of each row of `r`, `solve` the inverse of the differenced
+    equations' design: v = solve (|m_i|^2 - |m_0|^2 - r_i^2 + r_0^2)_i."""
+    n = r.shape[0]
+    inconsistency, gradient = np.empty(n), np.empty((n, 4))
+    base, rhs, towards = np.empty(3), np.empty(3), np.empty(3)
+    for i in range(3):
+        base[i] = (mics[i + 1, 0] ** 2 + mics[i + 1, 1] ** 2 + mics[i + 1, 2] ** 2) - (mics[0, 0] ** 2 + mics[0, 1] ** 2 + mics[0, 2] ** 2)
+    for g in range(n):
+        for i in range(3):
+            rhs[i] = base[i] - (r[g, i + 1] ** 2 - r[g, 0] ** 2)
+        distance = 0.0
+        for a in range(3):
+            towards[a] = (rhs[0] * solve[a, 0] + rhs[1] * solve[a, 1] + rhs[2] * solve[a, 2]) - mics[0, a]
+            distance += towards[a] * towards[a]
+        distance = np.sqrt(distance)
+        scale = max(distance, 1e-12)
+        total = 0.0
+        for i in range(3):
+            along = (towards[0] / scale) * solve[0, i] + (towards[1] / scale) * solve[1, i] + (towards[2] / scale) * solve[2, i]
+            gradient[g, i + 1] = -2.0 * r[g, i + 1] * along
+            total += along
+        gradient[g, 0] = 2.0 * r[g, 0] * total - 1.0
+        inconsistency[g] = distance - r[g, 0]
+    return inconsistency, gradient
 
 
 @njit(cache=True)
