@@ -363,12 +363,12 @@ class _LocalFloors:
     """`local_floor` of each row of `rirs`, measured at each sample once, when first asked."""
 
     def __init__(self, rirs: NDArray[np.float64]) -> None:
-        self._rirs = rirs
+        self._magnitudes = np.abs(rirs)
         self._known = np.full(rirs.shape, np.nan)
 
     def at(self, row: int, delays: NDArray[np.float64]) -> NDArray[np.float64]:
-        index = np.clip(np.rint(delays).astype(np.int64), 0, self._rirs.shape[1] - 1)
-        return _known_medians(self._rirs[row], self._known[row], index, LOCAL_WINDOW, LOCAL_GAP)
+        index = np.clip(np.rint(delays).astype(np.int64), 0, self._magnitudes.shape[1] - 1)
+        return _known_medians(self._magnitudes[row], self._known[row], index, LOCAL_WINDOW, LOCAL_GAP)
 
 
 def stands_out(amplitudes: ArrayLike, floors: ArrayLike, noise: ArrayLike, diffuse_sigmas: float) -> NDArray[np.bool_]:
@@ -504,40 +504,74 @@ def local_floor(rir: NDArray[np.float64], delays: NDArray[np.float64]) -> NDArra
     room reverberates, the diffuse tail around each echo is far above the noise at the end of
     the response; in a sparse response the median is of empty samples and the floor is zero."""
     index = np.rint(np.asarray(delays, dtype=np.float64)).astype(np.int64)
-    return 1.4826 * _local_medians(np.ascontiguousarray(rir, dtype=np.float64), index, LOCAL_WINDOW, LOCAL_GAP)
+    return 1.4826 * _local_medians(np.abs(np.ascontiguousarray(rir, dtype=np.float64)), index, LOCAL_WINDOW, LOCAL_GAP)
 
 
 @njit(cache=True)
-def _local_medians(rir, index, window, gap):
-    """Median |rir| over k - window .. k - gap - 1 and k + gap + 1 .. k + window (indices
-    clipped to the response) for each k of `index`."""
-    values = np.empty(2 * (window - gap))
+def _local_medians(magnitude, index, window, gap):
+    """Median of `magnitude` (|rir|) over k - window .. k - gap - 1 and k + gap + 1 .. k +
+    window (indices clipped to the response) for each k of `index`."""
+    values, scratch = np.empty(2 * (window - gap)), np.empty(2 * (window - gap))
     out = np.empty(index.size)
+    guess = np.nan
     for p in range(index.size):
-        out[p] = _local_median(rir, index[p], window, gap, values)
+        out[p] = guess = _local_median(magnitude, index[p], window, gap, values, scratch, guess)
     return out
 
 
 @njit(cache=True)
-def _known_medians(rir, known, index, window, gap):
+def _known_medians(magnitude, known, index, window, gap):
     """`_local_medians` times 1.4826 at each k of `index`, read from `known` where it holds
     them (not NaN), measured and kept there where not."""
-    values = np.empty(2 * (window - gap))
+    values, scratch = np.empty(2 * (window - gap)), np.empty(2 * (window - gap))
     out = np.empty(index.size)
+    guess = np.nan
     for p in range(index.size):
         if np.isnan(known[index[p]]):
-            known[index[p]] = 1.4826 * _local_median(rir, index[p], window, gap, values)
+            guess = _local_median(magnitude, index[p], window, gap, values, scratch, guess)
+            known[index[p]] = 1.4826 * guess
         out[p] = known[index[p]]
     return out
 
 
+#: `_local_median` looks for the median first within this fraction either side of its guess.
+MEDIAN_BRACKET = 0.05
+
+
 @njit(cache=True)
-def _local_median(rir, k, window, gap, values):
-    """Median |rir| around sample k (see `_local_medians`), `values` the scratch space."""
-    last = rir.size - 1
-    n = 0
-    for offset in range(gap + 1, window + 1):
-        values[n] = abs(rir[min(max(k - offset, 0), last)])
-        values[n + 1] = abs(rir[min(max(k + offset, 0), last)])
-        n += 2
-    return np.median(values)
+def _local_median(magnitude, k, window, gap, values, scratch, guess):
+    """The median of `magnitude` around sample k (see `_local_medians`), `values` and
+    `scratch` the scratch space: np.median's to the bit, found faster near a `guess` (the
+    median of a window nearby, NaN if none), whose neighbourhood (MEDIAN_BRACKET either side)
+    alone is sorted where the middle ranks fall in it, as they mostly do where two windows
+    share most samples."""
+    last = magnitude.size - 1
+    n = 2 * (window - gap)
+    if k - window >= 0 and k + window <= last:
+        values[: window - gap] = magnitude[k - window : k - gap]
+        values[window - gap :] = magnitude[k + gap + 1 : k + window + 1]
+    else:
+        for offset in range(gap + 1, window + 1):
+            values[2 * (offset - gap - 1)] = magnitude[min(max(k - offset, 0), last)]
+            values[2 * (offset - gap - 1) + 1] = magnitude[min(max(k + offset, 0), last)]
+    if not guess > 0.0:  # none, or NaN
+        return np.median(values)
+    low, high = guess * (1.0 - MEDIAN_BRACKET), guess * (1.0 + MEDIAN_BRACKET)
+    below, inside = 0, 0
+    for i in range(n):
+        v = values[i]
+        if v < low:
+            below += 1
+        elif v <= high:
+            scratch[inside] = v
+            inside += 1
+    lower, upper = (n - 1) // 2 - below, n // 2 - below  # the middle ranks among those inside
+    if lower < 0 or upper >= inside:
+        return np.median(values)
+    for i in range(1, inside):  # insertion sort: a few values
+        v, j = scratch[i], i - 1
+        while j >= 0 and scratch[j] > v:
+            scratch[j + 1] = scratch[j]
+            j -= 1
+        scratch[j + 1] = v
+    return 0.5 * (scratch[lower] + scratch[upper])

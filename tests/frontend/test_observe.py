@@ -444,6 +444,25 @@ def test_the_local_floor_is_the_diffuse_tail_around_an_echo_and_nothing_in_a_spa
     assert floors[2:] == pytest.approx(expected, rel=0.3)
 
 
+def test_the_local_floor_is_the_median_of_the_window_around_each_echo_to_the_bit():
+    """The medians are found near the last one's where they can be: the same numbers as
+    np.median over the window, in dense and sparse runs, at the response's edges, in a
+    response of few distinct values (ties) and one that jumps (the guess far off)."""
+    from frontend.peaks import LOCAL_GAP, LOCAL_WINDOW, local_floor
+
+    rng = np.random.default_rng(4)
+    k = np.arange(3000)
+    responses = [rng.normal(size=k.size) * np.exp(-k / 800.0), np.where(k % 7 == 0, 1.0, 0.0),
+                 np.where(k < 1500, 1e-3, 1.0) * rng.normal(size=k.size)]
+    for rir in responses:
+        delays = np.sort(np.concatenate([rng.uniform(0, k.size - 1, 400), rng.uniform(1400, 1600, 200), [0.0, 2999.0]]))
+        expected = []
+        for at in np.rint(delays).astype(int):
+            taps = np.concatenate([np.arange(at - LOCAL_WINDOW, at - LOCAL_GAP), np.arange(at + LOCAL_GAP + 1, at + LOCAL_WINDOW + 1)])
+            expected.append(1.4826 * np.median(np.abs(rir[np.clip(taps, 0, k.size - 1)])))
+        np.testing.assert_array_equal(local_floor(rir, delays), np.array(expected))
+
+
 def _usable_images(settings: FrontendSettings, cases: int = 8) -> tuple[int, int]:
     """(usable observations whose image source is of second order, usable observations) over
     random rooms and poses heard to image order 2 (reflection 0.9), no noise."""
