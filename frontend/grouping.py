@@ -294,9 +294,7 @@ def _with_merged_pairs(
     `index` (C, 4), given each one's `linear_inconsistency` (samples). `holder` keeps one group
     per peak: where two share a merged peak, the later one."""
     n_channels, n_peaks = log_strength.shape
-    holder = np.full((n_channels, n_peaks), -1)
-    for g in range(len(groups)):
-        holder[np.arange(n_channels), groups.peak_index[g]] = g
+    holder = _holders(np.ascontiguousarray(groups.peak_index), n_peaks)
     pairs, is_group = _pair_trials(index, inconsistency, gradient, sigmas, holder, np.ascontiguousarray(groups.peak_index),
                                    log_strength, np.log(AMPLITUDE_SPREAD))
     if pairs.shape[0] == 0:
@@ -418,10 +416,8 @@ def _with_shared_pairs(
     groups fit the ranges best, where both pass the gate and every other way fits worse by
     SHARED_MARGIN_CHI2."""
     n_channels, n_peaks = log_strength.shape
-    held = np.zeros((n_channels, n_peaks), dtype=bool)
-    for ch in range(n_channels):
-        held[ch, groups.peak_index[:, ch]] = True
-    free = np.flatnonzero(~np.any(held[np.arange(n_channels)[None, :], index], axis=1))
+    held = _holders(np.ascontiguousarray(groups.peak_index), n_peaks) >= 0
+    free = np.flatnonzero(_all_free(index, held))
     if free.size < 2:
         return groups
     pairs = _shared_pair_trials(np.ascontiguousarray(index[free]), log_strength, np.log(AMPLITUDE_SPREAD))
@@ -615,6 +611,28 @@ def _pair_trials(index, inconsistency, gradient, sigmas, holder, group_peaks, lo
     for p in range(len(found)):
         pairs[p, 0], pairs[p, 1], pairs[p, 2] = found[p]
     return pairs, is_group
+
+
+@njit(cache=True)
+def _holders(peak_index, n_peaks):
+    """(M, n_peaks): the group holding each channel's peak (-1: none; of two, the later)."""
+    holder = np.full((peak_index.shape[1], n_peaks), -1)
+    for g in range(peak_index.shape[0]):
+        for ch in range(peak_index.shape[1]):
+            holder[ch, peak_index[g, ch]] = g
+    return holder
+
+
+@njit(cache=True)
+def _all_free(index, held):
+    """Which combinations (rows of `index`) hold no peak `held` (M, n_peaks) marks."""
+    free = np.ones(index.shape[0], dtype=np.bool_)
+    for c in range(index.shape[0]):
+        for ch in range(index.shape[1]):
+            if held[ch, index[c, ch]]:
+                free[c] = False
+                break
+    return free
 
 
 @njit(cache=True)

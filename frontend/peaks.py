@@ -23,7 +23,8 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
-from frontend.pulse import HALF_WIDTH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_at
+from frontend.pulse import (HALF_WIDTH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_at,
+                            within_reach)
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
 #: the chance that one of 30 000 noise samples passes 6 sigma is about 3e-5.
@@ -337,7 +338,7 @@ def find_peaks_per_channel(
         if not np.any(bent):
             break
         hidden, heights = _hidden_arrivals(signal, tau, amplitude, bandwidth, levels, offsets, width, int(start), end)
-        near = np.abs(hidden[:, None] - tau[bent][None, :]).min(axis=1, initial=np.inf) <= 2 * HALF_WIDTH + 1
+        near = within_reach(hidden, tau[bent], 2 * HALF_WIDTH + 1)
         if diffuse_sigmas is not None:
             # nor is a candidate looked at that would not stand out itself, its residual's
             # peak taken for a pulse half a sample off (a bent fit may have taken some of it:

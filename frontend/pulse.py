@@ -295,14 +295,14 @@ def _less_pulses(signal, tau, amplitude, bandwidth):
     return out
 
 
-def _near(tau: NDArray[np.float64], changed: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Which of the sorted `tau` lie within REFIT_REACH samples of one of `changed`."""
+def within_reach(tau: NDArray[np.float64], changed: NDArray[np.float64], reach: float = REFIT_REACH) -> NDArray[np.bool_]:
+    """Which of `tau` lie within `reach` samples of one of `changed` (by a sorted search)."""
     if changed.size == 0:
         return np.zeros(tau.size, dtype=bool)
     changed = np.sort(changed)
     at = np.clip(np.searchsorted(changed, tau), 1, changed.size) - 1
     gap = np.minimum(np.abs(tau - changed[at]), np.abs(tau - changed[np.minimum(at + 1, changed.size - 1)]))
-    return gap <= REFIT_REACH
+    return gap <= reach
 
 
 def _refit_near(rir, tau, amplitude, cost, touched, bandwidth):
@@ -330,7 +330,7 @@ def refit_with(
     start = start[order]
     all_amplitude = np.concatenate([amplitude, np.zeros(new_tau.size)])[order]
     all_cost = np.concatenate([cost, np.zeros(new_tau.size)])[order]
-    return _refit_near(rir, start, all_amplitude, all_cost, _near(start, np.asarray(new_tau, dtype=np.float64)), bandwidth)
+    return _refit_near(rir, start, all_amplitude, all_cost, within_reach(start, np.asarray(new_tau, dtype=np.float64)), bandwidth)
 
 
 def refit_without(
@@ -343,7 +343,7 @@ def refit_without(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Drop the pulses not in `keep` (sorted `tau`) from a fit: only the pulses within
     REFIT_REACH samples of a dropped one are fitted again, the rest taken out of the signal."""
-    touched = _near(tau[keep], tau[~keep])
+    touched = within_reach(tau[keep], tau[~keep])
     tau, amplitude, cost = tau[keep], amplitude[keep], cost[keep]
     if not np.any(touched):
         return tau, amplitude, cost
