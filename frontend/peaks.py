@@ -23,7 +23,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
-from frontend.pulse import (HALF_WIDTH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_at,
+from frontend.pulse import (HALF_WIDTH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_rows,
                             within_reach)
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
@@ -465,6 +465,7 @@ def _hidden_arrivals_kernel(flat, tau, amplitude, bandwidth, levels, offsets, wi
     span = hi - lo
     found, heights = [], []
     residual = np.empty(span)
+    values, slopes = np.empty((1, 2 * HALF_WIDTH + 1)), np.empty((1, 2 * HALF_WIDTH + 1))
     for r in range(offsets.size):
         base = offsets[r] + lo
         for k in range(span):
@@ -473,10 +474,13 @@ def _hidden_arrivals_kernel(flat, tau, amplitude, bandwidth, levels, offsets, wi
             local = tau[p] - base
             if local < -HALF_WIDTH - 1 or local > span + HALF_WIDTH:
                 continue  # another row's pulse
-            centre = int(np.rint(local))
-            for k in range(centre - HALF_WIDTH, centre + HALF_WIDTH + 1):
-                if 0 <= k < span:
-                    residual[k] -= amplitude[p] * sinc_at(k - local, bandwidth)[0]
+            first = int(np.rint(local)) - HALF_WIDTH
+            low, high = max(-first, 0), min(span - first, 2 * HALF_WIDTH + 1)
+            if high <= low:
+                continue
+            sinc_rows(first - local, low, high, min(max(HALF_WIDTH, low), high - 1), bandwidth, values, slopes, 0)
+            for j in range(low, high):
+                residual[first + j] -= amplitude[p] * values[0, j]
         # the local maxima of `local_maxima` (no sidelobe test: the fit took the pulses out)
         for k in range(max(start - lo, HALF_WIDTH + 1), min(end - lo, span - HALF_WIDTH - 1)):
             value = residual[k]

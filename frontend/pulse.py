@@ -37,6 +37,33 @@ def sinc_at(x: float, bandwidth: float) -> tuple[float, float]:
 
 
 @njit(cache=True)
+def sinc_rows(x_first, low, high, nearest, bandwidth, values, slopes, row):
+    """`sinc_at` at x_first + j for j in low .. high - 1 into values[row, j] and slopes[row, j]:
+    taken at j = `nearest` (the sample nearest the pulse's centre, within half a sample of
+    it) by `sinc_at`, and from there by turning its sine and cosine by pi B a sample (a
+    rounding unit or two a turn, where |x| > 1/2 and the sinc is no longer near its top)."""
+    step = np.pi * bandwidth
+    values[row, nearest], slopes[row, nearest] = sinc_at(x_first + nearest, bandwidth)
+    phase = step * (x_first + nearest)
+    if phase == 0.0:
+        phase = 1e-12  # as sinc_at
+    turn_cos, turn_sin = np.cos(step), np.sin(step)
+    start_sine, start_cosine = np.sin(phase), np.cos(phase)
+    sine, cosine = start_sine, start_cosine
+    for j in range(nearest + 1, high):
+        sine, cosine = sine * turn_cos + cosine * turn_sin, cosine * turn_cos - sine * turn_sin
+        phase = step * (x_first + j)
+        values[row, j] = sine / phase
+        slopes[row, j] = step * ((cosine - values[row, j]) / phase)
+    sine, cosine = start_sine, start_cosine
+    for j in range(nearest - 1, low - 1, -1):
+        sine, cosine = sine * turn_cos - cosine * turn_sin, cosine * turn_cos + sine * turn_sin
+        phase = step * (x_first + j)
+        values[row, j] = sine / phase
+        slopes[row, j] = step * ((cosine - values[row, j]) / phase)
+
+
+@njit(cache=True)
 def _sinc_flat(x, bandwidth):
     value, slope = np.empty_like(x), np.empty_like(x)
     for i in range(x.size):
@@ -57,15 +84,16 @@ def _fit_one(rir, start, centre, bandwidth):
     within half a sample of it, A profiled out. Returns tau, A and the residual energy.
     (Scalar loops throughout: they compile in a fraction of the time array expressions take.)"""
     width = 2 * HALF_WIDTH + 1
-    g, slope = np.empty(width), np.empty(width)
+    values, slopes = np.empty((1, width)), np.empty((1, width))
+    g, slope = values[0], slopes[0]
     first = centre - HALF_WIDTH
     low, high = centre - 0.5, centre + 0.5
     t = min(max(start, low), high)
     amplitude = 0.0
     for iteration in range(GAUSS_NEWTON_ITERATIONS + 1):
+        sinc_rows(first - t, 0, width, min(max(int(np.rint(t)) - first, 0), width - 1), bandwidth, values, slopes, 0)
         gg, gs = 0.0, 0.0
         for j in range(width):
-            g[j], slope[j] = sinc_at(first + j - t, bandwidth)
             gg += g[j] * g[j]
             gs += g[j] * rir[first + j]
         amplitude = gs / gg
@@ -122,10 +150,14 @@ def _cluster_pulses(first, size, t, centres, bandwidth, g, slope, support):
     """Each pulse of a cluster on the cluster's samples first .. first + size - 1: its values,
     slopes and support (the 5 samples around its centre) into (m, size) arrays."""
     for i in range(t.size):
+        low = min(max(int(centres[i]) - HALF_WIDTH - first, 0), size)
+        high = max(min(int(centres[i]) + HALF_WIDTH + 1 - first, size), low)
         for j in range(size):
-            inside = abs(first + j - centres[i]) <= HALF_WIDTH
-            g[i, j], slope[i, j] = sinc_at(first + j - t[i], bandwidth) if inside else (0.0, 0.0)
-            support[i, j] = 1.0 if inside else 0.0
+            g[i, j], slope[i, j] = 0.0, 0.0
+            support[i, j] = 1.0 if low <= j < high else 0.0
+        if high > low:
+            nearest = min(max(int(np.rint(t[i])) - first, low), high - 1)
+            sinc_rows(first - t[i], low, high, nearest, bandwidth, g, slope, i)
 
 
 @njit(cache=True)
@@ -288,10 +320,16 @@ REFIT_REACH = 2 * (2 * HALF_WIDTH + 1)
 def _less_pulses(signal, tau, amplitude, bandwidth):
     """`signal` less each pulse on its support (the 5 samples around round(tau))."""
     out = signal.copy()
+    values, slopes = np.empty((1, 2 * HALF_WIDTH + 1)), np.empty((1, 2 * HALF_WIDTH + 1))
     for p in range(tau.size):
         centre = int(np.rint(tau[p]))
-        for k in range(max(centre - HALF_WIDTH, 0), min(centre + HALF_WIDTH + 1, out.size)):
-            out[k] -= amplitude[p] * sinc_at(k - tau[p], bandwidth)[0]
+        first = centre - HALF_WIDTH
+        low, high = max(-first, 0), min(out.size - first, 2 * HALF_WIDTH + 1)
+        if high <= low:
+            continue
+        sinc_rows(first - tau[p], low, high, min(max(HALF_WIDTH, low), high - 1), bandwidth, values, slopes, 0)
+        for j in range(low, high):
+            out[first + j] -= amplitude[p] * values[0, j]
     return out
 
 
@@ -413,6 +451,7 @@ def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
     best, best_sigma, best_fit, best_total = prior.copy(), np.full(2, np.inf), np.full(2, np.inf), np.inf
     information, gradient, inverse = np.zeros((4, 4)), np.zeros(4), np.zeros((4, 4))
     row = np.zeros(4)
+    values, slopes = np.empty((2, n)), np.empty((2, n))
     for s in range(starts.shape[0]):
         parameters = prior.copy()
         parameters[0], parameters[1] = starts[s, 0], starts[s, 1]
@@ -421,10 +460,12 @@ def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
             information[:, :] = 0.0
             gradient[:] = 0.0
             data, priors = 0.0, 0.0
+            for i in range(2):
+                nearest = min(max(int(np.rint(parameters[i] - first)), 0), n - 1)
+                sinc_rows(first - parameters[i], 0, n, nearest, bandwidth, values, slopes, i)
             for j in range(n):
-                k = first + j
-                g0, s0 = sinc_at(k - parameters[0], bandwidth)
-                g1, s1 = sinc_at(k - parameters[1], bandwidth)
+                g0, s0 = values[0, j], slopes[0, j]
+                g1, s1 = values[1, j], slopes[1, j]
                 residual = (samples[j] - parameters[2] * g0 - parameters[3] * g1) / noise
                 # d(residual)/d(tau_i) = A_i g'(k - tau_i) / noise; d(residual)/d(A_i) = -g_i / noise
                 row[0], row[1], row[2], row[3] = parameters[2] * s0 / noise, parameters[3] * s1 / noise, -g0 / noise, -g1 / noise

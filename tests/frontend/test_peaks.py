@@ -51,6 +51,25 @@ def test_overlapping_and_hidden_arrivals_are_fitted_jointly():
     np.testing.assert_allclose(peaks.amplitudes, [1.0, 0.8, 1.0, 0.2], atol=1e-6)
 
 
+def test_the_sinc_turned_a_sample_at_a_time_is_the_sinc_to_rounding():
+    from frontend.pulse import sinc_at, sinc_rows
+
+    rng = np.random.default_rng(3)
+    for bandwidth in (0.3, 0.6, 0.9, 1.0):
+        for _ in range(50):
+            centre = rng.uniform(-0.5, 0.5)  # the pulse's delay from the sample nearest it
+            values, slopes = np.zeros((2, 12)), np.zeros((2, 12))
+            sinc_rows(-6.0 - centre, 1, 11, 6, bandwidth, values, slopes, 1)
+            expected = np.array([sinc_at(j - 6.0 - centre, bandwidth) for j in range(1, 11)])
+            np.testing.assert_allclose(values[1, 1:11], expected[:, 0], rtol=0, atol=1e-14)
+            np.testing.assert_allclose(slopes[1, 1:11], expected[:, 1], rtol=0, atol=1e-13)
+            assert not np.any(values[[0], :]) and values[1, 0] == values[1, 11] == 0.0  # only the row and range asked
+    values, slopes = np.zeros((1, 5)), np.zeros((1, 5))
+    sinc_rows(-2.0, 0, 5, 2, 0.6, values, slopes, 0)  # a pulse exactly on a sample
+    assert values[0, 2] == 1.0 and slopes[0, 2] == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(values[0], np.sinc(0.6 * np.arange(-2, 3)), atol=1e-14)
+
+
 def test_the_joint_fit_small_solver_agrees_with_lapack():
     """The joint fit's in-kernel Gaussian elimination against numpy's LAPACK solve, on
     normal-equation matrices like its own (symmetric, positive, some badly conditioned)."""
