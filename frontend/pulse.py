@@ -223,12 +223,12 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
             step[r] = 0.0
             for j in range(low[i], high[i]):
                 step[r] += jacobian[r, j] * residual[j]
-            for q in range(2 * m):
+            for q in range(r, 2 * m):  # symmetric: the lower triangle is the same sums
                 k = q % m
                 total = 0.0
                 for j in range(max(low[i], low[k]), min(high[i], high[k])):
                     total += jacobian[r, j] * jacobian[q, j]
-                normal[r, q] = total
+                normal[r, q] = normal[q, r] = total
             normal[r, r] = normal[r, r] * (1.0 + 1e-6) + 1e-300
         _solve_in_place(normal, step)
         for i in range(m):
