@@ -10,6 +10,10 @@ and p95, deconvolution included) as a long run sees it: every recording heard on
 timed on a second pass (the first hearings load the compiled kernels from numba's cache, a
 few to some 20 ms each the first time one is needed; their p95 is printed beside it).
 
+The machine's own speed is measured beside it, before and after the worlds: one numpy rfft +
+irfft round trip of four MLS-15 channels (`bench_frontend.py`'s peer), and each world's p95 is
+printed in those round trips too, so that runs on different machines compare.
+
 Then the transducers and the air: a system latency (looked for in the direct sound, and not),
 microphones off their nominal places, air faster than the robot assumes (c assumed, and c
 measured from the direct sound); an exponential sine sweep beside the MLS, through a loudspeaker
@@ -49,6 +53,8 @@ from sim.loudspeaker import distorted
 from sim.recording import fold_to_period
 from slam.association import AssociationSettings
 from slam.phantoms import explained_as_image
+
+from bench_frontend import median_ms  # the same peer, timed the same way
 
 @dataclass(frozen=True)
 class World:
@@ -125,7 +131,15 @@ def _seeds(text: str) -> list[int]:
     return seeds
 
 
+def _round_trip_ms() -> float:
+    """The machine's speed: the median numpy rfft + irfft round trip of four MLS-15 channels."""
+    recording = np.random.default_rng(0).normal(size=(4, 32767))
+    return median_ms(lambda: np.fft.irfft(np.fft.rfft(recording, axis=1), n=recording.shape[1], axis=1))
+
+
 def main(poses: int, seeds: list[int], only: str = "") -> None:
+    reference = _round_trip_ms()
+    print(f"machine: numpy rfft + irfft round trip of four MLS-15 channels {reference:.2f} ms", flush=True)
     cases = []  # (seed, index, room, pose): POSES drawn from each seed
     for seed in seeds:
         rng = np.random.default_rng(seed)
@@ -189,10 +203,11 @@ def main(poses: int, seeds: list[int], only: str = "") -> None:
         print(f"{name:52s}: walls within 4 m heard usable {100 * found / max(near, 1):5.1f} % ({found} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
               f"{false / len(cases):4.2f} ({images / len(cases):4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms "
-              f"(first hearings {np.percentile(first_times, 95):5.1f})",
+              f"= {np.percentile(times, 95) / reference:4.2f} round trips (first hearings {np.percentile(first_times, 95):5.1f})",
               flush=True)
         if refused:
             print(f"{'':52s}  refused {len(refused)} of {len(cases)} poses: {refused[0]}")
+    print(f"machine, after: the round trip {_round_trip_ms():.2f} ms (before: {reference:.2f})")
 
 
 if __name__ == "__main__":
