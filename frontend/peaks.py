@@ -539,8 +539,10 @@ def _known_medians(magnitude, known, index, window, gap):
     return out
 
 
-#: `_local_median` looks for the median first within this fraction either side of its guess.
-MEDIAN_BRACKET = 0.05
+#: `_local_median` looks for the median first within this fraction either side of its guess
+#: (the last window's: in an order-6 room 85 % of the medians fall there, windows 8 samples
+#: apart in the median, some 19 values of 184 to sort).
+MEDIAN_BRACKET = 0.2
 
 
 @njit(cache=True)
