@@ -7,8 +7,10 @@ Per world: the share of walls within 4 m heard as usable observations (first-ord
 at least the association's 0.5, within 5 degrees and 0.1 m of the wall), their offset and angle
 RMS, usable observations matching no wall per pose, and the frontend's time per pose (median
 and p95, deconvolution included) as a long run sees it: every recording heard once, then
-timed on a second pass (the first hearings load the compiled kernels from numba's cache, a
-few to some 20 ms each the first time one is needed; their p95 is printed beside it).
+timed again, the least of TIMED_HEARINGS hearings (the machines these run on are shared: a
+neighbour's load is not the frontend's cost; the first hearings load the compiled kernels from
+numba's cache, a few to some 20 ms each the first time one is needed, and their p95 is printed
+beside it).
 
 The machine's own speed is measured beside it, before and after the worlds: one numpy rfft +
 irfft round trip of four MLS-15 channels (`bench_frontend.py`'s peer), and each world's p95 is
@@ -116,10 +118,18 @@ def _hear(world: World, recording: np.ndarray, sequence: np.ndarray) -> list[Wal
     return observe_recording(recording, sequence, settings=world.frontend)
 
 
+#: Each recording is timed as the least of this many hearings after its first.
+TIMED_HEARINGS = 3
+
+
 def _timed_ms(call: Callable[[], object]) -> float:
-    began = time.perf_counter()
-    call()
-    return 1e3 * (time.perf_counter() - began)
+    """The least time (ms) of TIMED_HEARINGS calls."""
+    least = np.inf
+    for _ in range(TIMED_HEARINGS):
+        began = time.perf_counter()
+        call()
+        least = min(least, 1e3 * (time.perf_counter() - began))
+    return least
 
 
 def _seeds(text: str) -> list[int]:
