@@ -7,8 +7,9 @@ Per world: the share of walls within 4 m heard as usable observations (first-ord
 at least the association's 0.5, within 5 degrees and 0.1 m of the wall), their offset and angle
 RMS, usable observations matching no wall per pose, and the frontend's time per pose (median
 and p95, deconvolution included) as a long run sees it: every recording heard once, then
-timed again, the least of TIMED_HEARINGS hearings (the machines these run on are shared: a
-neighbour's load is not the frontend's cost; the first hearings load the compiled kernels from
+timed again, the least of TIMED_HEARINGS hearings, in the process's CPU time (the machines
+these run on are shared, and their speed drifts by up to a factor of two for minutes at a
+time: a neighbour's load is not the frontend's cost; the first hearings load the compiled kernels from
 numba's cache, a few to some 20 ms each the first time one is needed, and their p95 is printed
 beside it).
 
@@ -126,9 +127,9 @@ def _timed_ms(call: Callable[[], object]) -> float:
     """The least time (ms) of TIMED_HEARINGS calls."""
     least = np.inf
     for _ in range(TIMED_HEARINGS):
-        began = time.perf_counter()
+        began = time.process_time()
         call()
-        least = min(least, 1e3 * (time.perf_counter() - began))
+        least = min(least, 1e3 * (time.process_time() - began))
     return least
 
 
@@ -179,9 +180,9 @@ def main(poses: int, seeds: list[int], only: str = "") -> None:
                 played = sequence if world.distortion is None else distorted(sequence, DEFAULT_ARRAY.fs, world.distortion, periodic=True)
                 recording = record(fold_to_period(rirs, sequence.size), played, snr_db=30.0, rng=draw)
             try:
-                began = time.perf_counter()
+                began = time.process_time()
                 heard = _hear(world, recording, sequence)
-                first_times.append(1e3 * (time.perf_counter() - began))
+                first_times.append(1e3 * (time.process_time() - began))
                 recordings.append(recording)
                 observations = [o for o in heard if o.first_order_confidence >= usable]
             except AcousticSlamError as exc:  # the frontend refuses a recording it cannot read
