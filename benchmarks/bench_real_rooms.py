@@ -7,7 +7,7 @@ Per world: the share of walls within 4 m heard as usable observations (first-ord
 at least the association's 0.5, within 5 degrees and 0.1 m of the wall), their offset and angle
 RMS, usable observations matching no wall per pose, and the frontend's time per pose (median
 and p95, deconvolution included) as a long run sees it: every recording heard once, then
-timed again, the least of TIMED_HEARINGS hearings, in the process's CPU time (the machines
+timed again, the least of TIMED_HEARINGS passes, in the process's CPU time (the machines
 these run on are shared, and their speed drifts by up to a factor of two for minutes at a
 time: a neighbour's load is not the frontend's cost; the first hearings load the compiled kernels from
 numba's cache, a few to some 20 ms each the first time one is needed, and their p95 is printed
@@ -119,17 +119,19 @@ def _hear(world: World, recording: np.ndarray, sequence: np.ndarray) -> list[Wal
     return observe_recording(recording, sequence, settings=world.frontend)
 
 
-#: Each recording is timed as the least of this many hearings after its first.
+#: Each recording is timed as the least of this many hearings after its first, in as many
+#: passes over its seed's recordings (spread over seconds, not back to back).
 TIMED_HEARINGS = 3
 
 
-def _timed_ms(call: Callable[[], object]) -> float:
-    """The least time (ms) of TIMED_HEARINGS calls."""
-    least = np.inf
+def _least_ms(calls: list[Callable[[], object]]) -> list[float]:
+    """The least CPU time (ms) of each call over TIMED_HEARINGS passes through them all."""
+    least = [np.inf] * len(calls)
     for _ in range(TIMED_HEARINGS):
-        began = time.process_time()
-        call()
-        least = min(least, 1e3 * (time.process_time() - began))
+        for i, call in enumerate(calls):
+            began = time.process_time()
+            call()
+            least[i] = min(least[i], 1e3 * (time.process_time() - began))
     return least
 
 
@@ -208,7 +210,7 @@ def main(poses: int, seeds: list[int], only: str = "") -> None:
             near += len(within)
             found += len(within & matched)
             if index == poses - 1:  # the seed's last pose: its recordings timed again, the kernels loaded
-                times.extend(_timed_ms(lambda: _hear(world, recording, sequence)) for recording in recordings)
+                times.extend(_least_ms([lambda r=recording: _hear(world, r, sequence) for recording in recordings]))
                 recordings.clear()
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
         print(f"{name:52s}: walls within 4 m heard usable {100 * found / max(near, 1):5.1f} % ({found} of {near}), "
