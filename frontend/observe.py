@@ -428,20 +428,13 @@ class FoundPeaks:
         starts = np.concatenate([[0], np.cumsum([d.size for d in self.delays])]).astype(np.int64)
         return np.concatenate(self.delays).astype(np.float64), np.concatenate(self.strengths).astype(np.float64), starts
 
-    def echo_of(self, images: NDArray[np.float64], strength: float, shift_samples: float) -> bool:
-        """Whether, for one of `images` ((3,) or (K, 3)), every channel has a peak `strength`
-        strong where its echo arrives, within PARTNER_TOLERANCE_SAMPLES, the arrivals all
-        shifted alike by at most `shift_samples`."""
-        points = np.asarray(images, dtype=np.float64).reshape(-1, 3)
-        arrivals = np.linalg.norm(points[:, None, :] - self.microphones[None, :, :], axis=2) * self.samples_per_metre
-        return bool(_echo_in_every_channel(*self.flat, arrivals, float(strength), float(shift_samples), PARTNER_TOLERANCE_SAMPLES))
-
 
 @njit(cache=True)
 def _echo_in_every_channel(delays, strengths, starts, arrivals, strength, shift, tolerance):
-    """`FoundPeaks.echo_of` on the flat peaks: a peak of channel 0 `strength` strong within
-    `shift` of an image's arrival there, and one in every other channel within `tolerance` of
-    its arrival moved alike."""
+    """Whether, for one of the images whose arrivals (K, M; samples) are given, every channel
+    of the flat peaks (`FoundPeaks.flat`) has a peak `strength` strong where its echo arrives:
+    one in channel 0 within `shift` of the image's arrival there, and one in every other
+    channel within `tolerance` of its arrival moved alike."""
     for k in range(arrivals.shape[0]):
         for p in range(starts[0], starts[1]):
             if strengths[p] < strength or abs(delays[p] - arrivals[k, 0]) > shift:
