@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import timeit
 
-import numpy as np
 import pyroomacoustics as pra
 
 from frontend.array import DEFAULT_ARRAY

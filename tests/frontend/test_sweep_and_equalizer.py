@@ -2,7 +2,6 @@
 equalization by its own direct sound."""
 
 import numpy as np
-import pytest
 from scipy.signal import fftconvolve
 
 from frontend import impulse_responses, observe_walls

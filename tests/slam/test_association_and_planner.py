@@ -80,10 +80,10 @@ def test_the_gate_agrees_with_gtsams_plane_error_to_first_order():
         assert ours == pytest.approx(reference, rel=0.05, abs=0.05)
 
 
-def test_the_predicted_wall_point_moves_with_the_pose_as_its_jacobian_says():
-    """Against GTSAM's retraction of the pose (numerically), the Jacobian the gate uses."""
-    from slam.gating import gate_distances as _unused  # noqa: F401 (the module under test)
-
+def test_the_gate_carries_the_pose_in_through_the_numerical_jacobian():
+    """The gate's distance for a wall point moved as a pose error would move it, the pose's
+    covariance alone spreading the prediction: the same as with the Jacobian taken numerically
+    through GTSAM's retraction of the pose (central differences)."""
     pose = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 1.1), np.array([1.0, 2.0, 0.5]))
     world = gtsam.OrientedPlane3(gtsam.Unit3(np.array([0.3, -0.9, 0.3])), 4.0)
 
@@ -91,14 +91,20 @@ def test_the_predicted_wall_point_moves_with_the_pose_as_its_jacobian_says():
         seen = world.transform(p)
         return -seen.distance() * seen.normal().point3()
 
-    seen = world.transform(pose)
-    n, d = seen.normal().point3(), seen.distance()
-    skew = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
-    analytic = np.hstack([-d * skew, -np.outer(n, n)])
     numeric = np.column_stack([
         (wall_point(pose.retract(e * 1e-6)) - wall_point(pose.retract(-e * 1e-6))) / 2e-6 for e in np.eye(6)
     ])
-    np.testing.assert_allclose(analytic, numeric, atol=1e-6)
+    rng = np.random.default_rng(3)
+    b = rng.normal(size=(6, 6)) * 1e-2
+    pose_covariance = b @ b.T + np.eye(6) * 1e-6
+    for _ in range(5):
+        moved = numeric @ rng.normal(size=6) * 1e-3
+        ours = gate_distances(
+            world.planeCoefficients()[None], pose.rotation().matrix(), pose.translation(), pose_covariance,
+            (wall_point(pose) + moved)[None], np.eye(3)[None] * 1e-14, landmark_sigmas=(0.0, 0.0),
+        )[0, 0]
+        reference = moved @ np.linalg.solve(numeric @ pose_covariance @ numeric.T + np.eye(3) * 1e-14, moved)
+        assert ours == pytest.approx(reference, rel=1e-4)
 
 
 def test_a_corner_echo_is_explained_by_its_two_walls():

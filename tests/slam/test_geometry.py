@@ -1,6 +1,5 @@
 """Conversions into GTSAM: motions, planes and their covariances, checked by hand."""
 
-import gtsam
 import numpy as np
 import pytest
 
