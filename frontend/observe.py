@@ -30,7 +30,7 @@ from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.equalizer import equalize
 from frontend.sweep import Sweep, deconvolve_sweep
 from frontend.direct_sound import SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound
-from frontend.walls import wall_bisector, wall_point_jacobian, wall_points, wall_thesis
+from frontend.walls import wall_bisector, wall_point_jacobian, wall_thesis
 
 #: How much of an RIR `observe_walls` needs at 44.1 kHz (186 ms): every path up to the default
 #: maximum (20 m, 2572 samples) and a tail past it whose last quarter gives the noise floor.
@@ -62,11 +62,11 @@ class WallObservation:
         The echo's arrival at each microphone (samples).
     first_order_confidence : float
         1.0 when nothing in this scan contradicts a clean first-order wall;
-        `FrontendSettings.phantom_confidence` (0.05) when the wall lies behind another, nearer
-        wall of the same scan, or when its image source is the loudspeaker mirrored in two or
-        three of the scan's nearer walls (a higher-order phantom); times `blended_confidence`
-        (0.3) when the echo was bent by an arrival the pulse fit could not separate (in two
-        channels, or in one where the other three fix the wall poorly).
+        `FrontendSettings.phantom_confidence` (0.05) when the echo was reflected behind or on
+        another, nearer wall of the same scan, or when its image source is the loudspeaker
+        mirrored in two or three of the scan's nearer walls (a higher-order phantom); times
+        `blended_confidence` (0.3) when the echo was bent by an arrival the pulse fit could not
+        separate (in two channels, or in one where the other three fix the wall poorly).
     """
 
     normal: NDArray[np.float64]
@@ -459,16 +459,21 @@ def _first_order_confidence(
     normals: NDArray[np.float64], offsets: NDArray[np.float64], virtual: NDArray[np.float64], source: NDArray[np.float64],
     settings: FrontendSettings, strengths: NDArray[np.float64], found: FoundPeaks, covariances: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """`phantom_confidence` for a wall whose point lies behind a nearer observed wall, or
-    whose image source is the loudspeaker mirrored in two or three walls of the same scan
-    heard at shorter paths (a corner's or an edge's echo, whose bisector plane touches both
-    walls and so lies behind neither), or in one such wall and one the scan did not hear but
-    whose own echo the response holds (`found`: a peak in every channel where it arrives,
-    `PARTNER_STRENGTH` times the echo's `strengths`; `covariances` of the image sources say
-    how well known that arrival is); else 1."""
-    points = wall_points(normals, offsets)
-    signed = points @ normals.T + offsets[None, :]  # [j, i]: wall j's point against plane i
-    phantom = np.any((signed < -settings.behind_tolerance_m) & (offsets[None, :] < offsets[:, None]), axis=1)
+    """`phantom_confidence` for a wall whose echo was reflected (halfway between the loudspeaker
+    and its image) behind a nearer observed wall or on it (within `front_margin_m`: a
+    right-angled corner's or edge's echo, whose bisector plane passes through the edge and
+    which was reflected on the edge, both walls heard or not), or whose image source is the
+    loudspeaker mirrored in two or three walls of the same scan heard at shorter paths, or in
+    one such wall and one the scan did not hear but whose own echo the response holds
+    (`found`: a peak in every channel where it arrives, `PARTNER_STRENGTH` times the echo's
+    `strengths`; `covariances` of the image sources say how well known that arrival is);
+    else 1."""
+    # where each echo was reflected: halfway between the loudspeaker and its image
+    reflected = 0.5 * (virtual + source[None, :])
+    signed = reflected @ normals.T + offsets[None, :]  # [j, i]: echo j's reflection point against plane i
+    # behind a nearer wall, or on it: the image of a right-angled corner or edge, its bisector
+    # plane through the edge and its reflection point on it, the other wall perhaps unheard
+    phantom = np.any((signed < settings.front_margin_m) & (offsets[None, :] < offsets[:, None]), axis=1)
     if settings.image_tolerance_m is not None:
         path = np.linalg.norm(virtual - source[None, :], axis=1)
         # the walls' own angle errors move a mirrored image in proportion to its path

@@ -146,10 +146,13 @@ class FrontendSettings:
         "fix its direction within this standard deviation (degrees)", low=0.0,
     )
     phantom_confidence: float = setting(
-        0.05, "first-order confidence of a wall that lies behind a nearer wall of the same scan", low=0.0, high=1.0
+        0.05, "first-order confidence of a wall whose echo was reflected behind or on a nearer wall of the same scan", low=0.0, high=1.0
     )
-    behind_tolerance_m: float = setting(
-        0.05, "a wall point this far (m) behind a nearer observed wall makes it a higher-order phantom", low=0.0
+    front_margin_m: float = setting(
+        0.05, "where an echo was reflected (halfway between the loudspeaker and its image) must lie this far (m) in "
+        "front of every nearer observed wall: behind one it is a higher-order phantom, on one the echo of a "
+        "right-angled corner or edge of the room (reflected on the edge), whether its other wall was heard or not; "
+        "negative: that far behind is still taken for a wall",
     )
     image_tolerance_m: float | None = setting(
         0.1, "an echo whose image source lies this near (m; 2 % of its path where more) the loudspeaker mirrored "

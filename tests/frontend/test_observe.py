@@ -16,6 +16,7 @@ from frontend.settings import FrontendSettings
 from frontend.peaks import RELATIVE_FLOOR
 from frontend.mls import deconvolve
 from sim import Pose, ShoeboxRoom, record, room_response, transducers
+from sim.rir import render_rirs
 from sim.recording import fold_to_period
 
 from .conftest import FS, MLS15, C, images_in_robot_frame, match, measured_rirs, true_walls
@@ -68,9 +69,9 @@ def test_every_first_order_wall_in_range_is_observed_exactly(seed):
 #: 13). What is left: echoes blended with an arrival about 2 samples away that no fit resolves
 #: (normals 0.06 to 0.22 deg off, all flagged blended: confidence 0.3, which the backend does
 #: not use); walls missed where another arrival lies 2.04 to 2.14 samples away in some
-#: channel (the property asks for more than 2); and two second-order arrivals closer than a
-#: sample, which no pulse fit can split, whose pieces happen to form a confident group (the
-#: backend's three-sighting confirmation keeps such one-off walls out of the map).
+#: channel (the property asks for more than 2). (Seed 3629566569's two second-order arrivals
+#: 0.9 samples apart, whose pieces formed a confident wall 3.4 m from any image source, is
+#: now a former failure: that wall's point lies on a nearer wall.)
 BLENDED = "an echo blended with an arrival about 2 samples away: the normal {} deg off (flagged blended)"
 MISSED = "a wall missed: another arrival {} samples away in {}"
 KNOWN_FAILURES = {
@@ -81,8 +82,6 @@ KNOWN_FAILURES = {
     1247011455: MISSED.format(2.05, "one channel"),
     392302268: MISSED.format(2.04, "one channel"),
     2458412219: MISSED.format(2.14, "one channel"),
-    3629566569: "two second-order arrivals 0.9 samples apart fitted as three pulses, which group into "
-    "a confident wall 3.4 m from any image source",
 }
 
 
@@ -93,12 +92,14 @@ def test_known_failures_still_fail(seed):
     assert_first_order_walls_observed_exactly(seed)
 
 
-@pytest.mark.parametrize("seed", [751102762, 3754097134, 1909437064])
+@pytest.mark.parametrize("seed", [751102762, 3754097134, 1909437064, 3629566569])
 def test_former_failures_pass(seed):
     """A joint fit of two pulses 2 samples apart that ends with one of them negative: the
     negative one is dropped and the fit redone, which finds both (the first two seeds failed
     so); an echo blended in one channel, now located from the other three (the third, 0.077
-    deg off before)."""
+    deg off before); two second-order arrivals 0.9 samples apart fitted as three pulses,
+    which grouped into a confident wall whose point lies 3 cm behind a nearer wall, within
+    the 5 cm once allowed (the fourth)."""
     assert_first_order_walls_observed_exactly(seed)
 
 
@@ -481,11 +482,40 @@ def _usable_images(settings: FrontendSettings, cases: int = 8) -> tuple[int, int
 
 
 def test_echoes_off_two_walls_of_the_same_scan_are_not_taken_for_walls():
-    # a corner's echo: its bisector plane touches both walls, so it lies behind neither, but
-    # its image source is the loudspeaker mirrored in two walls heard before it
+    """A corner's echo, its bisector plane through the corner's edge: its image source is the
+    loudspeaker mirrored in two walls heard before it, and (the corner right-angled) it was
+    reflected on the edge, on a nearer wall. Each test alone keeps it out."""
     images, usable = _usable_images(FrontendSettings())
-    untested, _ = _usable_images(FrontendSettings(image_tolerance_m=None))
-    assert usable >= 30 and images <= 1 and untested >= 20
+    by_images, _ = _usable_images(FrontendSettings(front_margin_m=-0.05))
+    by_reflection, _ = _usable_images(FrontendSettings(image_tolerance_m=None))
+    untested, _ = _usable_images(FrontendSettings(image_tolerance_m=None, front_margin_m=-0.05))
+    assert usable >= 30 and images <= 1 and by_images <= 1 and by_reflection <= 1 and untested >= 20
+
+
+def test_a_right_angled_corners_echo_is_a_phantom_where_one_of_its_walls_gives_no_echo():
+    """A room that is not a box: a wall that does not reach the robot's foot on its plane
+    gives no first-order echo, but its corner with a wall that does still returns one. That
+    image is the loudspeaker mirrored in both walls, its bisector plane passes through the
+    corner's edge, and its wall point is on the edge: on the heard wall, nearer."""
+    rng = np.random.default_rng(12)
+    source, microphones = DEFAULT_ARRAY.source, DEFAULT_ARRAY.microphones
+    for _ in range(10):
+        heading = rng.uniform(-np.pi, np.pi)
+        heard = np.array([np.cos(heading), np.sin(heading), 0.0, rng.uniform(1.0, 3.0)])  # normals towards the robot
+        if rng.uniform() < 0.5:  # the other wall another wall, or the floor
+            silent = np.array([-np.sin(heading), np.cos(heading), 0.0, rng.uniform(1.0, 3.0)])
+        else:
+            silent = np.array([0.0, 0.0, 1.0, rng.uniform(0.8, 1.6)])
+        images = np.array([source, mirror(source, heard), mirror(mirror(source, heard), silent)])
+        distances = np.linalg.norm(microphones[:, None, :] - images[None], axis=2)
+        rirs = render_rirs(distances * FS / C, np.array([1.0, 0.9, 0.81]) / distances, 8192)
+        for margin, corner_usable in ((FrontendSettings().front_margin_m, False), (-0.05, True)):
+            observations = observe_walls(rirs, FS, settings=FrontendSettings(front_margin_m=margin))
+            assert len(observations) == 2
+            wall, corner = observations
+            assert np.linalg.norm(wall.virtual_source - images[1]) < 1e-3 and wall.first_order_confidence == 1.0
+            assert np.linalg.norm(corner.virtual_source - images[2]) < 1e-3
+            assert (corner.first_order_confidence >= 0.5) == corner_usable
 
 
 def _peaks_at(images: list[np.ndarray], drop_channel: int | None = None) -> FoundPeaks:
