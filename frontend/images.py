@@ -74,6 +74,10 @@ def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
             side = offsets[j]
             for axis in range(3):
                 side += images[depth, axis] * normals[j, axis]
+            # a mirror reflects what lies in front of it, and one that barely moves the image
+            # (an image on its plane) explains nothing the shorter chain does not
+            if side <= (0.0 if depth == 0 else 0.5 * tolerance[e]):
+                continue
             distance2 = 0.0
             for axis in range(3):
                 images[depth + 1, axis] = images[depth, axis] - 2.0 * side * normals[j, axis]

@@ -309,8 +309,10 @@ class AssociationPolicy:
 
     def _explained(self, sighting: Sighting, plane, confirmed, position, exclude: _Tentative | None = None) -> bool:
         """Whether known planes explain the echo, seen as `plane`, as a higher-order image:
-        second order with the tentative planes too, third order with the confirmed ones."""
-        tentative = np.array([t.plane for t in self._tentative if t is not exclude]).reshape(-1, 4)
+        second order with the tentative planes seen more than once too, third order with the
+        confirmed ones. (A plane seen once is as often a phantom as a wall, and with the
+        tolerance a long drive leaves, pairs of such chance planes explain true walls' echoes.)"""
+        tentative = np.array([t.plane for t in self._tentative if t is not exclude and len(t.sightings) > 1]).reshape(-1, 4)
         return explained_by_map(sighting.virtual_source, sighting.source, sighting.tolerance_m, confirmed, tentative, position, plane)
 
     def _distinct_poses(self, sightings: Sequence[Sighting]) -> int:

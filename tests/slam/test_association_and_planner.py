@@ -141,9 +141,24 @@ def test_many_echoes_at_once_answer_as_one_at_a_time():
     assert 0 < sum(alone) < 30
 
 
+def test_a_mirror_the_image_lies_on_explains_nothing():
+    """Mirrored in a wall, then in a plane passing within 2 cm of that image (a phantom from
+    elsewhere, say): the second mirror barely moves it, so the wall's own echo is no
+    higher-order image of the two; a corner's echo still is."""
+    source = np.array([1.0, 1.0, 1.2])
+    wall, floor = np.array([-1.0, 0.0, 0.0, 4.0]), np.array([0.0, 0.0, 1.0, 0.0])
+    image = mirror(source, wall)
+    normal = np.array([0.6, -0.8, 0.0])
+    through = np.append(normal, 0.02 - normal @ image)
+    assert not explained_as_image(image, source, [wall, through], 0.1)
+    assert explained_as_image(mirror(mirror(source, wall), floor), source, [wall, through, floor], 0.1)
+
+
 def test_image_search_agrees_with_every_chain_of_distinct_planes_enumerated():
     """The depth-first search against brute force: every ordered chain of 2 or 3 distinct
-    planes (itertools.permutations), mirrored in turn."""
+    planes (itertools.permutations), mirrored in turn, each mirror reflecting an image that
+    lies in front of it (after the first, by more than half the tolerance: a mirror that
+    barely moves the image explains nothing)."""
     import itertools
 
     rng = np.random.default_rng(5)
@@ -151,20 +166,26 @@ def test_image_search_agrees_with_every_chain_of_distinct_planes_enumerated():
     planes = np.column_stack([normals / np.linalg.norm(normals, axis=1, keepdims=True), rng.uniform(-3, 3, 5)])
     sources = rng.uniform(-2.0, 2.0, (40, 3))
     chains = list(itertools.permutations(range(5), 2)) + list(itertools.permutations(range(5), 3))
+    def mirrored(s, chain):
+        """The source mirrored along the chain, and whether every mirror had it in front."""
+        image, valid = s, True
+        for step, j in enumerate(chain):
+            valid = valid and planes[j, :3] @ image + planes[j, 3] > (0.0 if step == 0 else 0.025)
+            image = mirror(image, planes[j])
+        return image, valid
+
     virtual = []
     for k, s in enumerate(sources):
-        image = s
-        for j in chains[k * 7 % len(chains)]:
-            image = mirror(image, planes[j])
+        # the k-th source's image along a chain (the first valid one from a chain of its own)
+        tried = [mirrored(s, chains[(k * 7 + i) % len(chains)]) for i in range(len(chains))]
+        image = next((image for image, valid in tried if valid), tried[0][0])
         virtual.append(image + (rng.uniform(0.03, 0.2, 3) if k % 3 == 0 else 0.0))
     virtual = np.array(virtual)
 
     def brute_force(v, s, order):
         for chain in (c for c in chains if len(c) <= order):
-            image = s
-            for j in chain:
-                image = mirror(image, planes[j])
-            if np.linalg.norm(image - v) < 0.05:
+            image, valid = mirrored(s, chain)
+            if valid and np.linalg.norm(image - v) < 0.05:
                 return True
         return False
 
