@@ -71,7 +71,7 @@ def test_every_first_order_wall_in_range_is_observed_exactly(seed):
 #: not use); walls missed where another arrival lies 2.04 to 2.14 samples away in some
 #: channel (the property asks for more than 2). (Seed 3629566569's two second-order arrivals
 #: 0.9 samples apart, whose pieces formed a confident wall 3.4 m from any image source, is
-#: now a former failure: that echo was reflected on a nearer wall.)
+#: now a former failure: that echo was reflected behind a nearer wall.)
 BLENDED = "an echo blended with an arrival about 2 samples away: the normal {} deg off (flagged blended)"
 MISSED = "a wall missed: another arrival {} samples away in {}"
 KNOWN_FAILURES = {
@@ -98,8 +98,9 @@ def test_former_failures_pass(seed):
     negative one is dropped and the fit redone, which finds both (the first two seeds failed
     so); an echo blended in one channel, now located from the other three (the third, 0.077
     deg off before); two second-order arrivals 0.9 samples apart fitted as three pulses,
-    which grouped into a confident wall whose echo was reflected within 5 cm of a nearer
-    wall, behind it by less than the 5 cm once allowed (the fourth)."""
+    which grouped into a confident wall whose echo was reflected behind a nearer wall (its
+    wall point, where the test once looked, only 3 cm behind: within the 5 cm allowed; the
+    fourth)."""
     assert_first_order_walls_observed_exactly(seed)
 
 
