@@ -7,8 +7,9 @@ confirmed plane nearest in Mahalanobis distance inside the gate (on the wall poi
 frontend's covariance lives); otherwise, unless known planes explain its echo as a
 higher-order image, it joins the nearest tentative plane inside the gate or starts one. A
 tentative plane is confirmed once sightings from `confirmations` distinct poses agree on it
-and most of them are not images of planes known since; one not seen for `tentative_steps`
-steps is dropped. A second-order image's plane turns and shifts as the robot moves, so it
+and most of them are not images of planes known since, unless it nearly coincides with a
+confirmed plane (a wall seen from a drifted pose is that wall, not a second landmark); one
+not seen for `tentative_steps` steps is dropped. A second-order image's plane turns and shifts as the robot moves, so it
 never collects consistent sightings. A confirmed plane most of whose latest echoes turn out to
 be images of the other confirmed planes is retired (`retire`).
 
@@ -60,6 +61,14 @@ class AssociationSettings:
     min_baseline_deg: float = setting(float(np.rad2deg(0.05)), "poses turned this far apart (degrees) count as distinct",
                                       low=0.0)
     tentative_steps: int = setting(40, "a tentative plane not seen for this many steps is dropped", low=1)
+    duplicate_deg: float = setting(
+        5.0, "a tentative plane facing within this angle (degrees) of a confirmed plane near it is that plane, never a second",
+        low=0.0, high=90.0,
+    )
+    duplicate_m: float = setting(
+        0.1, "how near (m, median over its wall points) a confirmed plane passes for a tentative plane to be that plane",
+        low=0.0,
+    )
     explained_m: float = setting(
         EXPLAINED_M, "an echo this near (m) a known higher-order image is that image (more where it is less certain)",
         low=0.0,
@@ -298,7 +307,7 @@ class AssociationPolicy:
         # a phantom after all if most of its echoes are images of planes known since
         explained = sum(self._explained(x, tentative.plane, confirmed, pose.translation, tentative) for x in tentative.sightings)
         self._tentative.remove(tentative)
-        if explained >= s.retire_fraction * len(tentative.sightings):
+        if explained >= s.retire_fraction * len(tentative.sightings) or self._duplicate(tentative, confirmed):
             return None
         key = self._next
         self._next += 1
@@ -314,6 +323,15 @@ class AssociationPolicy:
         tolerance a long drive leaves, pairs of such chance planes explain true walls' echoes.)"""
         tentative = np.array([t.plane for t in self._tentative if t is not exclude and len(t.sightings) > 1]).reshape(-1, 4)
         return explained_by_map(sighting.virtual_source, sighting.source, sighting.tolerance_m, confirmed, tentative, position, plane)
+
+    def _duplicate(self, tentative: _Tentative, confirmed: NDArray[np.float64]) -> bool:
+        """Whether a confirmed plane faces the way the tentative one does and passes through its
+        sightings' wall points (within `duplicate_deg` and `duplicate_m`)."""
+        s = self.settings
+        same_facing = confirmed[:, :3] @ tentative.plane[:3] >= np.cos(np.deg2rad(s.duplicate_deg))
+        points = np.array([x.world_point for x in tentative.sightings])
+        distance = np.median(np.abs(points @ confirmed[:, :3].T + confirmed[:, 3]), axis=0)
+        return bool(np.any(same_facing & (distance <= s.duplicate_m)))
 
     def _distinct_poses(self, sightings: Sequence[Sighting]) -> int:
         """How many sightings come from poses that differ from each other by the baseline (on

@@ -315,6 +315,28 @@ def test_a_plane_that_turns_as_the_robot_moves_is_never_confirmed():
     np.testing.assert_allclose(walls[0], south, atol=1e-6)
 
 
+@pytest.mark.parametrize("backend_name", ["factor_graph", "ekf"])
+@pytest.mark.parametrize("offset_m, tilt_deg, landmarks", [(0.04, 1.6, 1), (0.3, 0.0, 2)])
+def test_a_plane_nearly_on_a_confirmed_wall_is_that_wall_not_a_second(backend_name, offset_m, tilt_deg, landmarks):
+    """After the wall y = 0 is confirmed, sightings of a plane 4 cm and 1.6 degrees off it (a
+    drifted pose's view of it, outside the gate) never make a second landmark; a step in the
+    wall 30 cm deep, facing the same way, does."""
+    from slam.ekf import EkfBackend
+
+    south = np.array([0.0, 1.0, 0.0, 0.0])
+    tilt = np.deg2rad(tilt_deg)
+    normal = np.array([-np.sin(tilt), np.cos(tilt), 0.0])
+    shifted = np.append(normal, -normal @ [2.5, offset_m, 0.0])  # through (2.5, offset_m), where it is heard
+    start = (1.5, 1.5, 1.2, 0.0)
+    backend = FactorGraphBackend(start) if backend_name == "factor_graph" else EkfBackend(start)
+    for k in range(10):
+        pose = Pose(1.5 + 0.2 * k, 1.5, 1.2, 0.0)
+        backend.update(None if k == 0 else PlanarMotion(0.2, 0.0, 0.0), [_observation(south if k < 4 else shifted, pose)])
+    walls = backend.walls()
+    assert walls.shape[0] == landmarks
+    np.testing.assert_allclose(walls[np.argmin(np.abs(walls[:, 3]))], south, atol=1e-5)
+
+
 def test_the_ekf_measurement_jacobian_against_central_differences():
     from slam.ekf import measurement
 
