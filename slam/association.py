@@ -62,7 +62,7 @@ class AssociationSettings:
                                       low=0.0)
     tentative_steps: int = setting(40, "a tentative plane not seen for this many steps is dropped", low=1)
     duplicate_deg: float = setting(
-        5.0, "a tentative plane facing within this angle (degrees) of a confirmed plane near it is that plane, never a second",
+        10.0, "a tentative plane facing within this angle (degrees) of a confirmed plane near it is that plane, never a second",
         low=0.0, high=90.0,
     )
     duplicate_m: float = setting(

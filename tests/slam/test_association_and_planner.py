@@ -316,11 +316,12 @@ def test_a_plane_that_turns_as_the_robot_moves_is_never_confirmed():
 
 
 @pytest.mark.parametrize("backend_name", ["factor_graph", "ekf"])
-@pytest.mark.parametrize("offset_m, tilt_deg, landmarks", [(0.04, 1.6, 1), (0.3, 0.0, 2)])
+@pytest.mark.parametrize("offset_m, tilt_deg, landmarks", [(0.04, 1.6, 1), (0.02, 6.0, 1), (0.3, 0.0, 2)])
 def test_a_plane_nearly_on_a_confirmed_wall_is_that_wall_not_a_second(backend_name, offset_m, tilt_deg, landmarks):
-    """After the wall y = 0 is confirmed, sightings of a plane 4 cm and 1.6 degrees off it (a
-    drifted pose's view of it, outside the gate) never make a second landmark; a step in the
-    wall 30 cm deep, facing the same way, does."""
+    """After the wall y = 0 is confirmed, sightings of a plane through points a few cm off it
+    and turned 1.6 or 6 degrees (a drifted pose's view of it, or echoes off it fitted with a
+    bent direction, outside the gate) never make a second landmark; a step in the wall 30 cm
+    deep, facing the same way, does."""
     from slam.ekf import EkfBackend
 
     south = np.array([0.0, 1.0, 0.0, 0.0])
