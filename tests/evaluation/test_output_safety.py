@@ -267,11 +267,17 @@ def test_runs_that_map_nothing_still_report_everything(explore_command, tmp_path
     assert int(np.sum(kinds == 0)) == report["backends"]["factor_graph"]["reflector_points"]
 
 
+def _sigint_as_at_a_terminal() -> None:
+    # a test runner started in the background (`cmd &` in a script) ignores SIGINT, and its
+    # children inherit that: the run under test gets Ctrl-C's usual meaning back
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(command: list[str], out: Path) -> subprocess.Popen:
     flags = [a for a in command if a not in ("--steps", "2")] + ["--steps", "5000"]
     return subprocess.Popen(
         [sys.executable, "-m", "evaluation.cli", *flags, "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_as_at_a_terminal,
     )
 
 
@@ -313,11 +319,15 @@ def test_an_interrupted_new_run_leaves_nothing(explore_command, tmp_path):
 
 
 def test_signals_wait_until_finished_files_are_in_place():
-    with pytest.raises(KeyboardInterrupt):
-        with signals_deferred():
-            signal.raise_signal(signal.SIGINT)
-            moved = True  # reached: the signal waits for the block's end
-    assert moved
+    usual = signal.signal(signal.SIGINT, signal.default_int_handler)  # as Python sets it, unless started ignoring it
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with signals_deferred():
+                signal.raise_signal(signal.SIGINT)
+                moved = True  # reached: the signal waits for the block's end
+        assert moved
+    finally:
+        signal.signal(signal.SIGINT, usual)
 
 
 def test_a_failure_inside_the_block_leaves_nothing(tmp_path):
