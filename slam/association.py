@@ -9,9 +9,10 @@ higher-order image, it joins the nearest tentative plane inside the gate or star
 tentative plane is confirmed once sightings from `confirmations` distinct poses agree on it
 and most of them are not images of planes known since, unless it nearly coincides with a
 confirmed plane (a wall seen from a drifted pose is that wall, not a second landmark); one
-not seen for `tentative_steps` steps is dropped. A second-order image's plane turns and shifts as the robot moves, so it
-never collects consistent sightings. A confirmed plane most of whose latest echoes turn out to
-be images of the other confirmed planes is retired (`retire`).
+not seen for `tentative_steps` steps is dropped. A second-order image's plane turns and
+shifts as the robot moves, so it never collects consistent sightings. A confirmed plane most
+of whose latest echoes turn out to be images of the other confirmed planes is retired
+(`retire`).
 
 The policy also keeps the map points: every sighting that joined a plane still confirmed.
 """
