@@ -26,12 +26,14 @@ def explained_as_image(
     tolerance_m: float | NDArray[np.float64] = EXPLAINED_M,
     max_order: int = 2,
 ) -> NDArray[np.bool_]:
-    """Whether the image source is the loudspeaker mirrored in two to `max_order` different
-    known planes in turn (all in one frame: the world's for the map, the robot's for one scan):
-    a higher-order echo, whose bisector plane is a phantom. (A plane used twice adds nothing
-    new: between perpendicular walls the mirrors commute, so floor, wall, floor is the wall's
-    own first-order image.) In a small room third-order echoes are strong enough to be heard;
-    a robot driving along a wall sees their phantom planes stay put.
+    """Whether the image source is the loudspeaker mirrored in two to `max_order` known
+    planes in turn, never the same one twice in a row (all in one frame: the world's for the
+    map, the robot's for one scan): a higher-order echo, whose bisector plane is a phantom. In
+    a small room third-order echoes are strong enough to be heard; a robot driving along a wall
+    sees their phantom planes stay put. A chain that comes back to a plane, A B A, is one
+    mirror, B mirrored in A: in a corner sharper than a right angle a phantom of its own, but
+    between perpendicular planes B itself (floor, wall, floor is the wall's own image), so a
+    chain whose image is one of its planes' first-order images explains nothing.
 
     Several echoes at once: `virtual_source` and `source` (S, 3), `tolerance_m` (S,) or one
     value; the answer is then (S,), else a 0-d array."""
@@ -49,7 +51,7 @@ def explained_as_image(
 
 @njit(cache=True)
 def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
-    """Depth-first over the chains of distinct planes, up to max_order mirrors, per echo."""
+    """Depth-first over the chains of planes, up to max_order mirrors, per echo."""
     n_planes = normals.shape[0]
     explained = np.zeros(virtual.shape[0], dtype=np.bool_)
     images = np.empty((max_order + 1, 3))  # images[k]: the source after k mirrors
@@ -65,11 +67,11 @@ def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
                 depth -= 1
                 continue
             next_plane[depth] = j + 1
-            fresh = True  # a plane used twice adds nothing new
-            for level in range(depth):
-                fresh = fresh and chain[level] != j
-            if not fresh:
-                continue
+            if depth >= 1 and chain[depth - 1] == j:
+                continue  # the same mirror twice in a row undoes itself
+            repeated = False
+            for level in range(depth - 1):
+                repeated = repeated or chain[level] == j
             chain[depth] = j
             side = offsets[j]
             for axis in range(3):
@@ -82,12 +84,30 @@ def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
             for axis in range(3):
                 images[depth + 1, axis] = images[depth, axis] - 2.0 * side * normals[j, axis]
                 distance2 += (images[depth + 1, axis] - virtual[e, axis]) ** 2
-            if depth >= 1 and distance2 < tolerance[e] ** 2:
+            if depth >= 1 and distance2 < tolerance[e] ** 2 and not (repeated and _on_a_first_order_image(
+                    images[depth + 1], source[e], normals, offsets, chain[: depth + 1], tolerance[e])):
                 explained[e] = True
             elif depth + 1 < max_order:
                 depth += 1
                 next_plane[depth] = 0
     return explained
+
+
+@njit(cache=True)
+def _on_a_first_order_image(image, source, normals, offsets, chain, tolerance):
+    """Whether `image` lies within `tolerance` of the loudspeaker mirrored once in a plane of
+    `chain`: a chain that uses a plane twice, A B A, is one mirror, in B mirrored in A, and
+    where A and B are perpendicular that is B itself, whose echo is a wall's."""
+    for j in chain:
+        side = offsets[j]
+        for axis in range(3):
+            side += source[axis] * normals[j, axis]
+        distance2 = 0.0
+        for axis in range(3):
+            distance2 += (source[axis] - 2.0 * side * normals[j, axis] - image[axis]) ** 2
+        if distance2 < tolerance**2:
+            return True
+    return False
 
 
 def partner_images(virtual_source: NDArray[np.float64], source: NDArray[np.float64], planes: NDArray[np.float64]) -> NDArray[np.float64]:

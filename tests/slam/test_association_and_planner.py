@@ -1,14 +1,17 @@
 """Association (phantoms rejected, floor and ceiling told apart) and the planner's safety."""
 
+import itertools
+
 import gtsam
 import numpy as np
+import pyroomacoustics as pra
 import pytest
 
 from frontend import mls
 from frontend.array import DEFAULT_ARRAY
 from evaluation.scoring import perimeter_coverage
 from evaluation.simulated_world import SimulatedWorld
-from sim import OdometryNoise, Pose, ShoeboxRoom
+from sim import OdometryNoise, PolygonRoom, Pose, ShoeboxRoom
 from slam.gating import LANDMARK_SIGMAS, gate_distances
 from slam.phantoms import explained_as_image, mirror
 from slam.factor_graph import FactorGraphBackend
@@ -127,6 +130,47 @@ def test_a_third_order_echo_is_explained_by_its_three_planes():
     assert not explained_as_image(mirror(source, north), source, planes, max_order=3)
 
 
+def test_every_image_pyroomacoustics_hears_in_a_sharp_corner_is_explained_and_no_wall_echo_is():
+    """A pentagon with a 60-degree corner, ten random sources and microphones near it:
+    pyroomacoustics' image-source model (its own enumeration and visibility tests) gives the
+    images heard up to order 3. The room's planes explain every one of order 2 or 3, those
+    only a chain that comes back to a wall of the corner makes (A B A, one mirror: B mirrored
+    in A; a phantom confirmed in a random pentagon) among them, and no first-order one."""
+    corners = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 2.0], [4.0, 2.0 * np.sqrt(3.0)], [2.0, 2.0 * np.sqrt(3.0)]])
+    planes = PolygonRoom(corners, 3.0).planes
+    distinct = [c for order in (2, 3) for c in itertools.permutations(range(len(planes)), order)]
+    rng = np.random.default_rng(11)
+    first, higher, coming_back = 0, 0, 0
+    for _ in range(10):
+        source, microphone = np.zeros(3), np.zeros(3)
+        while not (np.all(planes @ np.append(source, 1.0) > 0.1) and np.all(planes @ np.append(microphone, 1.0) > 0.1)):
+            source = np.append(rng.uniform([0.3, 0.1], [3.0, 2.0]), rng.uniform(0.5, 2.5))
+            microphone = source + rng.normal(0.0, [0.3, 0.3, 0.2])
+        room = pra.Room.from_corners(corners.T, fs=44100, max_order=3, ray_tracing=False)
+        room.extrude(3.0)
+        room.add_source(source)
+        room.add_microphone(microphone)
+        room.image_source_model()
+        heard = room.visibility[0][0].astype(bool)
+        for image, order in zip(room.sources[0].images.T[heard], room.sources[0].orders[heard]):
+            explained = bool(explained_as_image(image, source, planes, 0.05, max_order=3))
+            if order == 1:
+                first += 1
+                assert not explained
+            elif order > 1:  # (order 0 is the loudspeaker itself)
+                higher += 1
+                assert explained
+                coming_back += not any(np.linalg.norm(_mirrored(source, planes[list(chain)]) - image) < 0.05 for chain in distinct)
+    assert first >= 40 and higher >= 300 and coming_back >= 20
+
+
+def _mirrored(point, planes):
+    """`point` mirrored in each of `planes` in turn."""
+    for plane in planes:
+        point = mirror(point, plane)
+    return point
+
+
 def test_many_echoes_at_once_answer_as_one_at_a_time():
     rng = np.random.default_rng(2)
     planes = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [-1.0, 0, 0, 6.0], [0, 0, 1.0, 0]])
@@ -154,18 +198,17 @@ def test_a_mirror_the_image_lies_on_explains_nothing():
     assert explained_as_image(mirror(mirror(source, wall), floor), source, [wall, through, floor], 0.1)
 
 
-def test_image_search_agrees_with_every_chain_of_distinct_planes_enumerated():
-    """The depth-first search against brute force: every ordered chain of 2 or 3 distinct
-    planes (itertools.permutations), mirrored in turn, each mirror reflecting an image that
+def test_image_search_agrees_with_every_chain_of_planes_enumerated():
+    """The depth-first search against brute force: every ordered chain of 2 or 3 planes, none
+    twice in a row (itertools.product), mirrored in turn, each mirror reflecting an image that
     lies in front of it (after the first, by more than half the tolerance: a mirror that
-    barely moves the image explains nothing)."""
-    import itertools
-
+    barely moves the image explains nothing); a chain that comes back to a plane explains
+    nothing where its image is one of its planes' first-order images."""
     rng = np.random.default_rng(5)
     normals = rng.normal(size=(5, 3))
     planes = np.column_stack([normals / np.linalg.norm(normals, axis=1, keepdims=True), rng.uniform(-3, 3, 5)])
     sources = rng.uniform(-2.0, 2.0, (40, 3))
-    chains = list(itertools.permutations(range(5), 2)) + list(itertools.permutations(range(5), 3))
+    chains = [c for order in (2, 3) for c in itertools.product(range(5), repeat=order) if all(a != b for a, b in zip(c, c[1:]))]
     def mirrored(s, chain):
         """The source mirrored along the chain, and whether every mirror had it in front."""
         image, valid = s, True
@@ -185,7 +228,8 @@ def test_image_search_agrees_with_every_chain_of_distinct_planes_enumerated():
     def brute_force(v, s, order):
         for chain in (c for c in chains if len(c) <= order):
             image, valid = mirrored(s, chain)
-            if valid and np.linalg.norm(image - v) < 0.05:
+            once = [mirror(s, planes[j]) for j in chain] if len(set(chain)) < len(chain) else []
+            if valid and np.linalg.norm(image - v) < 0.05 and all(np.linalg.norm(image - m) >= 0.05 for m in once):
                 return True
         return False
 
