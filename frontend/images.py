@@ -33,7 +33,9 @@ def explained_as_image(
     sees their phantom planes stay put. A chain that comes back to a plane, A B A, is one
     mirror, B mirrored in A: in a corner sharper than a right angle a phantom of its own, but
     between perpendicular planes B itself (floor, wall, floor is the wall's own image), so a
-    chain whose image is one of its planes' first-order images explains nothing.
+    chain whose image is one of its planes' first-order images explains nothing; and B
+    mirrored in a parallel A may be another wall, so A and B must be at least 10 degrees from
+    parallel (`PARALLEL_COSINE`).
 
     Several echoes at once: `virtual_source` and `source` (S, 3), `tolerance_m` (S,) or one
     value; the answer is then (S,), else a 0-d array."""
@@ -47,6 +49,18 @@ def explained_as_image(
         np.ascontiguousarray(p[:, 3]), np.ascontiguousarray(tolerance), int(max_order),
     )
     return explained.reshape(virtual.shape[:-1])
+
+
+#: A chain comes back to a plane (A B A) only across one at least 10 degrees from parallel to
+#: it: B mirrored in a parallel A is a plane parallel to both, and where a room has three such
+#: walls equally spaced (an L-shaped room's x = 0, 4 and 8 m) it is the third wall itself,
+#: whose echo would be explained away.
+PARALLEL_COSINE = np.cos(np.deg2rad(10.0))
+
+
+@njit(cache=True)
+def _cosine(normals, i, j):
+    return normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1] + normals[i, 2] * normals[j, 2]
 
 
 @njit(cache=True)
@@ -72,6 +86,8 @@ def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
             repeated = False
             for level in range(depth - 1):
                 repeated = repeated or chain[level] == j
+            if repeated and abs(_cosine(normals, j, chain[depth - 1])) >= PARALLEL_COSINE:
+                continue  # mirrored in a parallel plane, a wall is another wall's plane
             chain[depth] = j
             side = offsets[j]
             for axis in range(3):

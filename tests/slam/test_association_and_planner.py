@@ -135,12 +135,15 @@ def test_every_image_pyroomacoustics_hears_in_a_sharp_corner_is_explained_and_no
     pyroomacoustics' image-source model (its own enumeration and visibility tests) gives the
     images heard up to order 3. The room's planes explain every one of order 2 or 3, those
     only a chain that comes back to a wall of the corner makes (A B A, one mirror: B mirrored
-    in A; a phantom confirmed in a random pentagon) among them, and no first-order one."""
+    in A; a phantom confirmed in a random pentagon) among them, and no first-order one. Only
+    the echoes between two parallel planes, A B A (floor, ceiling, floor), are left to the
+    tests of planes behind a nearer one: their plane lies behind A."""
     corners = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 2.0], [4.0, 2.0 * np.sqrt(3.0)], [2.0, 2.0 * np.sqrt(3.0)]])
     planes = PolygonRoom(corners, 3.0).planes
     distinct = [c for order in (2, 3) for c in itertools.permutations(range(len(planes)), order)]
+    parallel = [(a, b, a) for a, b in itertools.permutations(range(len(planes)), 2) if abs(planes[a, :3] @ planes[b, :3]) > 0.99]
     rng = np.random.default_rng(11)
-    first, higher, coming_back = 0, 0, 0
+    first, higher, coming_back, between_parallels = 0, 0, 0, 0
     for _ in range(10):
         source, microphone = np.zeros(3), np.zeros(3)
         while not (np.all(planes @ np.append(source, 1.0) > 0.1) and np.all(planes @ np.append(microphone, 1.0) > 0.1)):
@@ -154,14 +157,50 @@ def test_every_image_pyroomacoustics_hears_in_a_sharp_corner_is_explained_and_no
         heard = room.visibility[0][0].astype(bool)
         for image, order in zip(room.sources[0].images.T[heard], room.sources[0].orders[heard]):
             explained = bool(explained_as_image(image, source, planes, 0.05, max_order=3))
+            ends_at = lambda chains: any(np.linalg.norm(_mirrored(source, planes[list(c)]) - image) < 0.05 for c in chains)  # noqa: E731
             if order == 1:
                 first += 1
                 assert not explained
+            elif order > 1 and not ends_at(distinct) and ends_at(parallel):
+                between_parallels += 1
             elif order > 1:  # (order 0 is the loudspeaker itself)
                 higher += 1
                 assert explained
-                coming_back += not any(np.linalg.norm(_mirrored(source, planes[list(chain)]) - image) < 0.05 for chain in distinct)
-    assert first >= 40 and higher >= 300 and coming_back >= 20
+                coming_back += not ends_at(distinct)
+    assert first >= 40 and higher >= 300 and coming_back >= 20 and between_parallels >= 10
+
+
+def test_no_wall_echo_pyroomacoustics_hears_in_an_l_shaped_room_is_explained_by_its_other_walls():
+    """The L-shaped room's walls x = 0, 4 and 8 m: the last is the first mirrored in the
+    second, so the chain off the 4 m wall, the 0 m wall and the 4 m wall again ends where the
+    8 m wall's own echo does (a path the room does not allow). Twenty random sources and
+    microphones: of the first-order images pyroomacoustics hears, the other planes explain
+    only those that a chain of distinct planes also ends at (a source within 5 cm of x = 4,
+    say), none by a chain that comes back to a plane."""
+    corners = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 4.0], [4.0, 4.0], [4.0, 7.0], [0.0, 7.0]])
+    room = PolygonRoom(corners, 3.0)
+    planes = room.planes
+    rng = np.random.default_rng(12)
+    heard = 0
+    for _ in range(20):
+        source, microphone = np.zeros(3), np.zeros(3)
+        while not (room.fits(source[:2], 0.3) and room.fits(microphone[:2], 0.3)):
+            source = np.append(rng.uniform(0.0, [8.0, 7.0]), rng.uniform(0.5, 2.5))
+            microphone = source + rng.normal(0.0, [0.3, 0.3, 0.2])
+        simulated = pra.Room.from_corners(corners.T, fs=44100, max_order=1, ray_tracing=False)
+        simulated.extrude(3.0)
+        simulated.add_source(source)
+        simulated.add_microphone(microphone)
+        simulated.image_source_model()
+        visible = simulated.visibility[0][0].astype(bool) & (simulated.sources[0].orders == 1)
+        for image in simulated.sources[0].images.T[visible]:
+            wall = int(np.argmin(np.linalg.norm([mirror(source, p) for p in planes] - image, axis=1)))
+            others = np.delete(planes, wall, axis=0)
+            distinct = [c for order in (2, 3) for c in itertools.permutations(range(len(others)), order)]
+            by_distinct = any(np.linalg.norm(_mirrored(source, others[list(c)]) - image) < 0.1 for c in distinct)
+            assert bool(explained_as_image(image, source, others, 0.1, max_order=3)) <= by_distinct
+            heard += 1
+    assert heard >= 60
 
 
 def _mirrored(point, planes):
@@ -203,7 +242,8 @@ def test_image_search_agrees_with_every_chain_of_planes_enumerated():
     twice in a row (itertools.product), mirrored in turn, each mirror reflecting an image that
     lies in front of it (after the first, by more than half the tolerance: a mirror that
     barely moves the image explains nothing); a chain that comes back to a plane explains
-    nothing where its image is one of its planes' first-order images."""
+    nothing where its image is one of its planes' first-order images, or across a plane
+    within 10 degrees of parallel to it."""
     rng = np.random.default_rng(5)
     normals = rng.normal(size=(5, 3))
     planes = np.column_stack([normals / np.linalg.norm(normals, axis=1, keepdims=True), rng.uniform(-3, 3, 5)])
@@ -228,7 +268,10 @@ def test_image_search_agrees_with_every_chain_of_planes_enumerated():
     def brute_force(v, s, order):
         for chain in (c for c in chains if len(c) <= order):
             image, valid = mirrored(s, chain)
-            once = [mirror(s, planes[j]) for j in chain] if len(set(chain)) < len(chain) else []
+            back = len(set(chain)) < len(chain)  # A B A
+            if back and abs(planes[chain[0], :3] @ planes[chain[1], :3]) >= np.cos(np.deg2rad(10.0)):
+                continue
+            once = [mirror(s, planes[j]) for j in chain] if back else []
             if valid and np.linalg.norm(image - v) < 0.05 and all(np.linalg.norm(image - m) >= 0.05 for m in once):
                 return True
         return False
