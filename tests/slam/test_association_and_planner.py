@@ -149,13 +149,7 @@ def test_every_image_pyroomacoustics_hears_in_a_sharp_corner_is_explained_and_no
         while not (np.all(planes @ np.append(source, 1.0) > 0.1) and np.all(planes @ np.append(microphone, 1.0) > 0.1)):
             source = np.append(rng.uniform([0.3, 0.1], [3.0, 2.0]), rng.uniform(0.5, 2.5))
             microphone = source + rng.normal(0.0, [0.3, 0.3, 0.2])
-        room = pra.Room.from_corners(corners.T, fs=44100, max_order=3, ray_tracing=False)
-        room.extrude(3.0)
-        room.add_source(source)
-        room.add_microphone(microphone)
-        room.image_source_model()
-        heard = room.visibility[0][0].astype(bool)
-        for image, order in zip(room.sources[0].images.T[heard], room.sources[0].orders[heard]):
+        for image, order in zip(*_images_heard(corners, 3.0, source, microphone, 3)):
             explained = bool(explained_as_image(image, source, planes, 0.05, max_order=3))
             ends_at = lambda chains: any(np.linalg.norm(_mirrored(source, planes[list(c)]) - image) < 0.05 for c in chains)  # noqa: E731
             if order == 1:
@@ -187,13 +181,8 @@ def test_no_wall_echo_pyroomacoustics_hears_in_an_l_shaped_room_is_explained_by_
         while not (room.fits(source[:2], 0.3) and room.fits(microphone[:2], 0.3)):
             source = np.append(rng.uniform(0.0, [8.0, 7.0]), rng.uniform(0.5, 2.5))
             microphone = source + rng.normal(0.0, [0.3, 0.3, 0.2])
-        simulated = pra.Room.from_corners(corners.T, fs=44100, max_order=1, ray_tracing=False)
-        simulated.extrude(3.0)
-        simulated.add_source(source)
-        simulated.add_microphone(microphone)
-        simulated.image_source_model()
-        visible = simulated.visibility[0][0].astype(bool) & (simulated.sources[0].orders == 1)
-        for image in simulated.sources[0].images.T[visible]:
+        images, orders = _images_heard(corners, 3.0, source, microphone, 1)
+        for image in images[orders == 1]:
             wall = int(np.argmin(np.linalg.norm([mirror(source, p) for p in planes] - image, axis=1)))
             others = np.delete(planes, wall, axis=0)
             distinct = [c for order in (2, 3) for c in itertools.permutations(range(len(others)), order)]
@@ -201,6 +190,18 @@ def test_no_wall_echo_pyroomacoustics_hears_in_an_l_shaped_room_is_explained_by_
             assert bool(explained_as_image(image, source, others, 0.1, max_order=3)) <= by_distinct
             heard += 1
     assert heard >= 60
+
+
+def _images_heard(corners, height, source, microphone, max_order):
+    """pyroomacoustics' image sources (K, 3) up to `max_order` that the microphone hears in the
+    floor plan extruded, and their orders (K,)."""
+    room = pra.Room.from_corners(corners.T, fs=44100, max_order=max_order, ray_tracing=False)
+    room.extrude(height)
+    room.add_source(source)
+    room.add_microphone(microphone)
+    room.image_source_model()
+    heard = room.visibility[0][0].astype(bool)
+    return room.sources[0].images.T[heard], room.sources[0].orders[heard]
 
 
 def _mirrored(point, planes):
