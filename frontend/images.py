@@ -60,6 +60,7 @@ PARALLEL_COSINE = np.cos(np.deg2rad(10.0))
 
 @njit(cache=True)
 def _cosine(normals, i, j):
+    """The cosine between the unit normals of planes i and j."""
     return normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1] + normals[i, 2] * normals[j, 2]
 
 
@@ -87,7 +88,7 @@ def explained_kernel(virtual, source, normals, offsets, tolerance, max_order):
             for level in range(depth - 1):
                 repeated = repeated or chain[level] == j
             if repeated and abs(_cosine(normals, j, chain[depth - 1])) >= PARALLEL_COSINE:
-                continue  # mirrored in a parallel plane, a wall is another wall's plane
+                continue  # B mirrored in a parallel A may be a wall (PARALLEL_COSINE)
             chain[depth] = j
             side = offsets[j]
             for axis in range(3):
