@@ -24,8 +24,9 @@ from frontend.grouping import AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_S
 from frontend.images import explained_kernel, partner_kernel
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve_fastest
-from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, stands_out
-from frontend.pulse import HALF_WIDTH, fit_merged_pulses, timing_information
+from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, rings, stands_out
+from frontend.pulse import (HALF_WIDTH, NEIGHBOUR_ERROR, NEIGHBOUR_RATIO_CAP, fit_merged_pulses, neighbour_timing_error,
+                            timing_information)
 from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.equalizer import equalize
 from frontend.sweep import Sweep, deconvolve_sweep
@@ -259,6 +260,9 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     start = direct.delays_samples.max() + settings.min_echo_path_m * samples_per_metre
     end = int(np.ceil(settings.max_path_m * samples_per_metre + latency)) + 3
     information = timing_information(direct.bandwidth)
+    # a pulse that rings past the model's support (not Peterson's truncated one) lays its tail
+    # on its neighbours' supports: the model's own error for pulses close together
+    crowding = NEIGHBOUR_ERROR if rings(h, np.rint(direct.delays_samples).astype(np.int64), direct.bandwidth) else 0.0
     # the pulse model's own error, as the direct sound shows it, floors every peak's timing
     timing_floor = max(settings.timing_floor_samples, 2.0 * direct.model_misfit / np.sqrt(information))
     misfit = max(MISFIT_FRACTION, MISFIT_FACTOR * direct.model_misfit)
@@ -288,16 +292,18 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         floor, residuals, amplitude = floor[kept], peaks.fit_residuals[kept], peaks.amplitudes[kept]
         noise = np.maximum(floor, np.sqrt(residuals / 3.0))
         spread = noise / np.maximum(np.abs(amplitude), 1e-300) / np.sqrt(information)
+        # and the model's own error where a neighbour lies on the pulse's support
+        crowded = neighbour_timing_error(peaks.delays_samples, peaks.amplitudes, direct.bandwidth, crowding)[kept]
         delays.append(peaks.delays_samples[kept] - latency)  # the latency out: times of flight
         amplitudes.append(amplitude)
-        sigmas.append(np.hypot(spread, timing_floor))
+        sigmas.append(np.sqrt(spread**2 + timing_floor**2 + crowded**2))
         noises.append(noise)
         floors.append(floor)
         blended.append(residuals > np.maximum(settings.misfit_sigmas**2 * floor**2, (misfit * amplitude) ** 2))
     groups = group_consistent(
         delays, amplitudes, sigmas, array.microphones, samples_per_metre, settings.grouping_chi2, amplitude_sigmas=noises,
         bent=blended, merged_check=_MergedEchoes(
-            h, latency, direct.bandwidth, delays, floors, timing_floor, settings.misfit_sigmas, misfit, settings.grouping_chi2),
+            h, latency, direct.bandwidth, delays, floors, timing_floor, crowding, settings.misfit_sigmas, misfit, settings.grouping_chi2),
     )
     if len(groups) == 0:
         return []
@@ -347,6 +353,7 @@ class _MergedEchoes:
     delays: list[NDArray[np.float64]]
     floors: list[NDArray[np.float64]]
     timing_floor: float
+    crowding: float  # `neighbour_timing_error`'s error per unit ratio (pulse widths; 0: none)
     misfit_sigmas: float
     misfit: float
     chi2_gate: float
@@ -372,7 +379,10 @@ class _MergedEchoes:
         misfit[np.abs(np.log(np.maximum(total, 1e-300) / expected)) > agree] = np.inf
         # two arrivals so far apart would have shown as two peaks
         misfit[np.abs(tau[:, 1] - tau[:, 0]) > MERGED_SEPARATION / self.bandwidth] = np.inf
-        return tau - self.latency, np.hypot(spread, self.timing_floor), misfit
+        # the two lie on each other's support: the model's own error (`neighbour_timing_error`)
+        strength = np.maximum(np.abs(fitted), 1e-300)
+        crowded = self.crowding / self.bandwidth * np.minimum(strength[:, ::-1] / strength, NEIGHBOUR_RATIO_CAP)
+        return tau - self.latency, np.sqrt(spread**2 + self.timing_floor**2 + crowded**2), misfit
 
 
 def angle_sigmas_deg(normals: NDArray[np.float64], offsets: NDArray[np.float64], covariances: NDArray[np.float64]) -> NDArray[np.float64]:

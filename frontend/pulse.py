@@ -574,6 +574,39 @@ def _fit_bandwidths(samples):
     return bandwidths, weights
 
 
+#: The model's support is 5 samples: a neighbour closer than NEIGHBOUR_WIDTHS pulse widths
+#: (1 / B samples) leaves its unmodelled tail on a pulse's support and its own fit pulls on the
+#: pulse's, which biases both delays. Measured on pairs of windowed sinc pulses (no noise,
+#: B = 1 and B = 0.33, the neighbour 0.2 to 5 times as strong; tests/frontend/test_peaks.py):
+#: RMS 0.03 to 0.05 pulse widths per unit of the neighbour's relative amplitude 1.5 to 2.5
+#: widths apart, which NEIGHBOUR_ERROR rounds up, the ratio counted to NEIGHBOUR_RATIO_CAP
+#: (a stronger one bends it little more); further out about a hundredth of a width per unit,
+#: at or below the noise at 30 dB, and not counted.
+NEIGHBOUR_WIDTHS = 3.0
+NEIGHBOUR_ERROR = 0.05
+NEIGHBOUR_RATIO_CAP = 2.0
+
+
+def neighbour_timing_error(delays: NDArray[np.float64], amplitudes: NDArray[np.float64], bandwidth: float,
+                           error: float = NEIGHBOUR_ERROR) -> NDArray[np.float64]:
+    """The timing error (samples, a standard deviation) the truncated pulse model leaves on each
+    of one channel's fitted pulses (sorted `delays`, samples) from its near neighbours: the
+    root sum of squares of `error` / B x their relative amplitudes (`error` pulse widths per
+    unit; 0 for a pulse that is the model, Peterson's); zero where no neighbour is within
+    NEIGHBOUR_WIDTHS pulse widths."""
+    t, a = np.asarray(delays, dtype=np.float64), np.maximum(np.abs(np.asarray(amplitudes, dtype=np.float64)), 1e-300)
+    reach = NEIGHBOUR_WIDTHS / bandwidth
+    squares = np.zeros(t.size)
+    for lag in range(1, t.size):  # the pulses `lag` places apart, while any lie within reach
+        near = t[lag:] - t[:-lag] <= reach
+        if not np.any(near):
+            break
+        later, earlier = np.flatnonzero(near) + lag, np.flatnonzero(near)
+        squares[earlier] += np.minimum(a[later] / a[earlier], NEIGHBOUR_RATIO_CAP) ** 2
+        squares[later] += np.minimum(a[earlier] / a[later], NEIGHBOUR_RATIO_CAP) ** 2
+    return error / bandwidth * np.sqrt(squares)
+
+
 def timing_information(bandwidth: float) -> float:
     """Fisher information on tau per unit amplitude and unit noise variance, averaged over
     the fractional delay: mean of sum_k g'(k - tau)^2 after projecting out the amplitude."""

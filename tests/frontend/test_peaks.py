@@ -232,3 +232,38 @@ def test_two_merged_pulses_are_resolved_where_one_is_known_from_elsewhere(seed):
         misses += np.any(np.abs(found - tau) > 3.0 * spread + 0.01)
         assert spread[1] < 0.6
     assert misses <= 3
+
+
+@pytest.mark.parametrize("bandwidth", [1.0, 0.33])
+def test_the_timing_spread_of_pulses_close_together_covers_the_truncated_models_error(bandwidth):
+    """Two windowed sinc pulses (a full-band fractional delay, and a 0.33 band) 1.5 to 2.85 pulse
+    widths apart, one 0.2 to 5 times the other, no noise: the 5-sample model leaves each
+    one's tail on the other's support, and the delays are off by hundredths of a sample.
+    `neighbour_timing_error` covers that error (normalized RMS at most 1) without hiding it
+    (it is far more than the noiseless fit's own spread). A pulse alone gets none."""
+    from frontend.peaks import find_peaks_per_channel
+    from frontend.pulse import NEIGHBOUR_WIDTHS, neighbour_timing_error
+
+    rng = np.random.default_rng(5)
+    k = np.arange(2000, dtype=np.float64)
+
+    def pulse(tau):  # band-limited, a Hann window of 81 taps (pyroomacoustics' fractional delay)
+        return bandwidth * np.sinc(bandwidth * (k - tau)) * np.where(np.abs(k - tau) < 40.5, np.cos(np.pi * (k - tau) / 81) ** 2, 0.0)
+
+    errors, sigmas = [], []
+    for _ in range(120):
+        first = 300 + rng.uniform(0, 1)
+        arrivals = np.array([first, first + rng.uniform(1.5, 0.95 * NEIGHBOUR_WIDTHS) / bandwidth])
+        amplitudes = np.array([1.0, np.exp(rng.uniform(np.log(0.2), np.log(5.0)))])
+        rir = 3 * pulse(100 + rng.uniform(0, 1)) + sum(a * pulse(t) for t, a in zip(arrivals, amplitudes))
+        found = find_peaks_per_channel(rir[None] + 1e-5 * rng.standard_normal(k.size), start=200, end=1000, bandwidth=bandwidth)[0]
+        nearest = np.argmin(np.abs(found.delays_samples[:, None] - arrivals[None, :]), axis=0)
+        if nearest[0] == nearest[1] or np.any(np.abs(found.delays_samples[nearest] - arrivals) > 0.5):
+            continue  # the pair seen as one pulse
+        errors.append(found.delays_samples[nearest] - arrivals)
+        sigmas.append(neighbour_timing_error(found.delays_samples, found.amplitudes, bandwidth)[nearest])
+    errors, sigmas = np.concatenate(errors), np.concatenate(sigmas)
+    assert errors.size >= 150
+    assert np.sqrt(np.mean((errors / sigmas) ** 2)) <= 1.0
+    assert np.sqrt(np.mean(errors**2)) > 0.01 / bandwidth
+    assert neighbour_timing_error(np.array([300.2, 300.2 + 1.01 * NEIGHBOUR_WIDTHS / bandwidth]), np.ones(2), bandwidth).max() == 0.0
