@@ -25,7 +25,7 @@ from frontend.images import explained_kernel, partner_kernel
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve_fastest
 from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, rings, stands_out
-from frontend.pulse import (HALF_WIDTH, NEIGHBOUR_ERROR, NEIGHBOUR_RATIO_CAP, fit_merged_pulses, neighbour_timing_error,
+from frontend.pulse import (HALF_WIDTH, NEIGHBOUR_ERROR, fit_merged_pulses, neighbour_timing_error, pair_timing_error,
                             timing_information)
 from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.equalizer import equalize
@@ -379,9 +379,8 @@ class _MergedEchoes:
         misfit[np.abs(np.log(np.maximum(total, 1e-300) / expected)) > agree] = np.inf
         # two arrivals so far apart would have shown as two peaks
         misfit[np.abs(tau[:, 1] - tau[:, 0]) > MERGED_SEPARATION / self.bandwidth] = np.inf
-        # the two lie on each other's support: the model's own error (`neighbour_timing_error`)
-        strength = np.maximum(np.abs(fitted), 1e-300)
-        crowded = self.crowding / self.bandwidth * np.minimum(strength[:, ::-1] / strength, NEIGHBOUR_RATIO_CAP)
+        # the two lie on each other's support: the model's own error there
+        crowded = pair_timing_error(fitted, self.bandwidth, self.crowding)
         return tau - self.latency, np.sqrt(spread**2 + self.timing_floor**2 + crowded**2), misfit
 
 

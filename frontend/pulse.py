@@ -602,9 +602,21 @@ def neighbour_timing_error(delays: NDArray[np.float64], amplitudes: NDArray[np.f
         if not np.any(near):
             break
         later, earlier = np.flatnonzero(near) + lag, np.flatnonzero(near)
-        squares[earlier] += np.minimum(a[later] / a[earlier], NEIGHBOUR_RATIO_CAP) ** 2
-        squares[later] += np.minimum(a[earlier] / a[later], NEIGHBOUR_RATIO_CAP) ** 2
+        squares[earlier] += _counted_ratio(a[later], a[earlier]) ** 2
+        squares[later] += _counted_ratio(a[earlier], a[later]) ** 2
     return error / bandwidth * np.sqrt(squares)
+
+
+def pair_timing_error(amplitudes: NDArray[np.float64], bandwidth: float, error: float = NEIGHBOUR_ERROR) -> NDArray[np.float64]:
+    """`neighbour_timing_error` of each pulse of pairs (P, 2 amplitudes) fitted on each other's
+    support, each pulse's only neighbour the other, (P, 2) samples."""
+    a = np.maximum(np.abs(np.asarray(amplitudes, dtype=np.float64)), 1e-300)
+    return error / bandwidth * _counted_ratio(a[:, ::-1], a)
+
+
+def _counted_ratio(neighbour: NDArray[np.float64], own: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A neighbour's amplitude relative to the pulse's, counted to NEIGHBOUR_RATIO_CAP."""
+    return np.minimum(neighbour / own, NEIGHBOUR_RATIO_CAP)
 
 
 def timing_information(bandwidth: float) -> float:

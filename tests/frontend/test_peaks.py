@@ -239,8 +239,8 @@ def test_the_timing_spread_of_pulses_close_together_covers_the_truncated_models_
     """Two windowed sinc pulses (a full-band fractional delay, and a 0.33 band) 1.5 to 2.85 pulse
     widths apart, one 0.2 to 5 times the other, no noise: the 5-sample model leaves each
     one's tail on the other's support, and the delays are off by hundredths of a sample.
-    `neighbour_timing_error` covers that error (normalized RMS at most 1) without hiding it
-    (it is far more than the noiseless fit's own spread). A pulse alone gets none."""
+    `neighbour_timing_error` covers that error (normalized RMS at most 1), an error that is
+    there (RMS above a hundredth of a pulse width). A pulse alone gets none."""
     from frontend.peaks import find_peaks_per_channel
     from frontend.pulse import NEIGHBOUR_WIDTHS, neighbour_timing_error
 
