@@ -45,13 +45,14 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> t
     power = np.abs(direct) ** 2
     mean_power = np.mean(power, axis=0)
     passes = mean_power >= PASSBAND_FRACTION**2 * mean_power.max()
-    top = float(frequency[np.flatnonzero(passes)[-1]])
-    bandwidth = min(2.0 * top, 1.0)
+    passed = int(np.flatnonzero(passes)[-1]) + 1  # the target's bins: none above the band's top
+    bandwidth = min(2.0 * float(frequency[passed - 1]), 1.0)
     amplitude = np.sqrt(power.max(axis=1, keepdims=True))
     delays = np.asarray(direct_delays, dtype=np.float64)[:, None]
-    target = np.where(frequency <= top, 1.0, 0.0) * amplitude * _delay_spectrum(delays, frequency.size, n) / bandwidth
-    gain = target * np.conj(direct) / (power + REGULARIZATION * power.max(axis=1, keepdims=True))
-    out = scipy.fft.irfft(spectra * gain.astype(np.complex64), n, axis=1).astype(np.float64)
+    target = (amplitude / bandwidth) * _delay_spectrum(delays, passed, n)
+    gain = target * np.conj(direct[:, :passed]) / (power[:, :passed] + REGULARIZATION * power.max(axis=1, keepdims=True))
+    # the bins above are zero: irfft pads them
+    out = scipy.fft.irfft(spectra[:, :passed] * gain.astype(np.complex64), n, axis=1).astype(np.float64)
     return out, bandwidth
 
 

@@ -725,23 +725,31 @@ def _feasible_combinations(delays, counts, spacing, max_candidates):
     options = np.zeros((n_anchors, n_channels, max_candidates), dtype=np.int64)
     n_options = np.zeros((n_anchors, n_channels), dtype=np.int64)
     nearest, nearest_gap = np.empty(max_candidates, dtype=np.int64), np.empty(max_candidates)
+    # each channel's peaks in time order, to find those nearest an anchor by bisection
+    by_time = np.zeros(delays.shape, dtype=np.int64)
+    in_order = np.zeros(delays.shape)
+    for ch in range(n_channels):
+        by_time[ch, : counts[ch]] = np.argsort(delays[ch, : counts[ch]], kind="mergesort")
+        for k in range(counts[ch]):
+            in_order[ch, k] = delays[ch, by_time[ch, k]]
     total = 0
     for anchor in range(n_anchors):
         options[anchor, 0, 0], n_options[anchor, 0] = anchor, 1
         combinations = 1
         for ch in range(1, n_channels):
-            # the nearest max_candidates peaks, nearest first (insertion into a short list)
-            kept = 0
-            for k in range(counts[ch]):
-                gap = abs(delays[ch, k] - delays[0, anchor])
-                if kept == max_candidates and gap >= nearest_gap[kept - 1]:
-                    continue
-                slot = min(kept, max_candidates - 1)
-                while slot > 0 and nearest_gap[slot - 1] > gap:
-                    nearest[slot], nearest_gap[slot] = nearest[slot - 1], nearest_gap[slot - 1]
-                    slot -= 1
-                nearest[slot], nearest_gap[slot] = k, gap
-                kept = min(kept + 1, max_candidates)
+            # the nearest max_candidates peaks, nearest first: outwards from the anchor's time
+            later = np.searchsorted(in_order[ch, : counts[ch]], delays[0, anchor])
+            earlier, kept = later - 1, 0
+            while kept < max_candidates and (earlier >= 0 or later < counts[ch]):
+                before = delays[0, anchor] - in_order[ch, earlier] if earlier >= 0 else np.inf
+                after = in_order[ch, later] - delays[0, anchor] if later < counts[ch] else np.inf
+                if before <= after:
+                    nearest[kept], nearest_gap[kept] = by_time[ch, earlier], before
+                    earlier -= 1
+                else:
+                    nearest[kept], nearest_gap[kept] = by_time[ch, later], after
+                    later += 1
+                kept += 1
             for k in range(kept):
                 if nearest_gap[k] <= spacing[0, ch] + 1.0:
                     options[anchor, ch, n_options[anchor, ch]] = nearest[k]

@@ -216,7 +216,15 @@ def _hadamard_correlation(y, window, gather, rir_samples):
             a, b, c, d = values[i], values[i + 1], values[i + 2], values[i + 3]
             values[i], values[i + 1], values[i + 2], values[i + 3] = a + b + c + d, a - b + c - d, a + b - c - d, a - b - c + d
         half = 4
-        while half < size:
+        while 4 * half <= size:  # two stages a pass, halves h and 2 h: half the passes over memory
+            for start in range(0, size, 4 * half):
+                for i in range(start, start + half):
+                    a, b, c, d = values[i], values[i + half], values[i + 2 * half], values[i + 3 * half]
+                    plus, minus = a + b, a - b
+                    values[i], values[i + 2 * half] = plus + (c + d), plus - (c + d)
+                    values[i + half], values[i + 3 * half] = minus + (c - d), minus - (c - d)
+            half *= 4
+        while half < size:  # an odd stage left
             for start in range(0, size, 2 * half):
                 for i in range(start, start + half):
                     a, b = values[i], values[i + half]

@@ -19,6 +19,9 @@ BANDWIDTH_GRID = np.linspace(0.3, 1.0, 15)
 BANDWIDTH_ITERATIONS = 4
 GAUSS_NEWTON_ITERATIONS = 3
 CLUSTER_ITERATIONS = 5
+#: A joint fit stops early once no delay moves by more than this many samples in a step (its
+#: timing spread is some 0.01 samples at best: a step this small changes nothing one can see).
+CONVERGED_SAMPLES = 1e-6
 MAX_STEP_SAMPLES = 0.3
 #: Most pulses fitted jointly in one piece.
 MAX_CLUSTER_PULSES = 4
@@ -198,6 +201,7 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
     jacobian, residual = np.empty((2 * m, size)), np.empty(size)
     normal, step = np.empty((2 * m, 2 * m)), np.empty(2 * m)
     low, high = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
+    converged = False
     for iteration in range(CLUSTER_ITERATIONS + 1):
         if not pinned:
             for i in range(m):
@@ -213,7 +217,7 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
         for i in range(m):
             for j in range(low[i], high[i]):
                 residual[j] -= a[i] * g[i, j]
-        if iteration == CLUSTER_ITERATIONS:
+        if iteration == CLUSTER_ITERATIONS or converged:
             break
         for i in range(m):
             for j in range(size):
@@ -231,11 +235,14 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
                 normal[r, q] = normal[q, r] = total
             normal[r, r] = normal[r, r] * (1.0 + 1e-6) + 1e-300
         _solve_in_place(normal, step)
+        converged = True
         for i in range(m):
             a[i] += step[i]
+            before = t[i]
             t[i] += min(max(step[m + i], -MAX_STEP_SAMPLES), MAX_STEP_SAMPLES)
             if pinned:
                 t[i] = min(max(t[i], centres[i] - 0.5), centres[i] + 0.5)
+            converged = converged and abs(t[i] - before) <= CONVERGED_SAMPLES
     share, energy = np.zeros(m), 0.0
     for j in range(size):
         energy += residual[j] * residual[j]
