@@ -316,8 +316,11 @@ def _with_merged_pairs(
     merged_at = times[pairs[:, 0], pairs[:, 2]]
     merged_peak = index[pairs[:, 0], pairs[:, 2]]
     near = np.all(np.abs(arrivals - merged_at[:, None]) <= MERGE_REACH_SAMPLES + MERGE_SIGMAS * arrival_sigmas, axis=1)
-    resolved_times, resolved_sigmas, misfit = merged_check(pairs[:, 2], merged_peak, arrivals, arrival_sigmas, amplitudes)
-    misfit = np.where(near, misfit, np.inf)
+    # only the pairs whose arrivals both lie near the peak are tried
+    resolved_times, resolved_sigmas, misfit = np.zeros(arrivals.shape), np.zeros(arrivals.shape), np.full(len(pairs), np.inf)
+    if np.any(near):
+        resolved_times[near], resolved_sigmas[near], misfit[near] = merged_check(
+            pairs[near, 2], merged_peak[near], arrivals[near], arrival_sigmas[near], amplitudes[near])
     # a peak that pairs of different peaks could be is none of them surely (the tail's dense
     # peaks); of pairs of the same peaks, assigned otherwise, the best fit is kept
     passing = np.flatnonzero(misfit <= 1.0)
