@@ -13,9 +13,11 @@ time: a neighbour's load is not the frontend's cost; the first hearings load the
 numba's cache, a few to some 20 ms each the first time one is needed, and their p95 is printed
 beside it).
 
-The machine's own speed is measured beside it, before and after the worlds: one numpy rfft +
-irfft round trip of four MLS-15 channels (`bench_frontend.py`'s peer), and each world's p95 is
-printed in those round trips too, so that runs on different machines compare.
+The machine's own speed is measured beside it, before and after the worlds, and before every
+timed hearing: one numpy rfft + irfft round trip of four MLS-15 channels (`bench_frontend.py`'s
+peer). Each hearing is also printed in round trips, the least of its passes over the least of
+the round trips timed just before them: a figure that a machine's drift, and a faster or
+slower machine, leave alone.
 
 Then the transducers and the air: a system latency (looked for in the direct sound, and not),
 microphones off their nominal places, air faster than the robot assumes (c assumed, and c
@@ -124,15 +126,19 @@ def _hear(world: World, recording: np.ndarray, sequence: np.ndarray) -> list[Wal
 TIMED_HEARINGS = 3
 
 
-def _least_ms(calls: list[Callable[[], object]]) -> list[float]:
-    """The least CPU time (ms) of each call over TIMED_HEARINGS passes through them all."""
-    least = [np.inf] * len(calls)
+def _least_ms(calls: list[Callable[[], object]]) -> tuple[list[float], list[float]]:
+    """The least CPU time (ms) of each call over TIMED_HEARINGS passes through them all, and
+    the least of the machine's round trip (`_round_trip`) timed just before it each time."""
+    least, machine = [np.inf] * len(calls), [np.inf] * len(calls)
     for _ in range(TIMED_HEARINGS):
         for i, call in enumerate(calls):
             began = time.process_time()
+            _round_trip()
+            machine[i] = min(machine[i], 1e3 * (time.process_time() - began))
+            began = time.process_time()
             call()
             least[i] = min(least[i], 1e3 * (time.process_time() - began))
-    return least
+    return least, machine
 
 
 def _seeds(text: str) -> list[int]:
@@ -144,10 +150,18 @@ def _seeds(text: str) -> list[int]:
     return seeds
 
 
+#: The machine's yardstick: four channels of noise as long as an MLS-15 period.
+_YARDSTICK = np.random.default_rng(0).normal(size=(4, 32767))
+
+
+def _round_trip() -> None:
+    """One numpy rfft + irfft round trip of four MLS-15 channels."""
+    np.fft.irfft(np.fft.rfft(_YARDSTICK, axis=1), n=_YARDSTICK.shape[1], axis=1)
+
+
 def _round_trip_ms() -> float:
-    """The machine's speed: the median numpy rfft + irfft round trip of four MLS-15 channels."""
-    recording = np.random.default_rng(0).normal(size=(4, 32767))
-    return median_ms(lambda: np.fft.irfft(np.fft.rfft(recording, axis=1), n=recording.shape[1], axis=1))
+    """The machine's speed: the median round trip."""
+    return median_ms(_round_trip)
 
 
 def main(poses: int, seeds: list[int], only: str = "") -> None:
@@ -162,7 +176,7 @@ def main(poses: int, seeds: list[int], only: str = "") -> None:
     for name, world in WORLDS.items():
         if only and only not in name:
             continue
-        found, near, offsets, angles, false, images, first_times, times = 0, 0, [], [], 0, 0, [], []
+        found, near, offsets, angles, false, images, first_times, times, yardsticks = 0, 0, [], [], 0, 0, [], [], []
         recordings: list[np.ndarray] = []  # one seed's, timed again once its poses are heard
         refused: list[str] = []
         for seed, index, room, pose in cases:
@@ -210,13 +224,17 @@ def main(poses: int, seeds: list[int], only: str = "") -> None:
             near += len(within)
             found += len(within & matched)
             if index == poses - 1:  # the seed's last pose: its recordings timed again, the kernels loaded
-                times.extend(_least_ms([lambda r=recording: _hear(world, r, sequence) for recording in recordings]))
+                least, machine = _least_ms([lambda r=recording: _hear(world, r, sequence) for recording in recordings])
+                times.extend(least)
+                yardsticks.extend(machine)
                 recordings.clear()
         rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
         print(f"{name:52s}: walls within 4 m heard usable {100 * found / max(near, 1):5.1f} % ({found} of {near}), "
               f"offset RMS {1e3 * rms(offsets):6.2f} mm, angle RMS {rms(angles):5.2f} deg, false usable per pose "
               f"{false / len(cases):4.2f} ({images / len(cases):4.2f} of them higher-order images), frontend median {np.median(times):5.1f} ms, p95 {np.percentile(times, 95):5.1f} ms "
-              f"= {np.percentile(times, 95) / reference:4.2f} round trips (first hearings {np.percentile(first_times, 95):5.1f})",
+              f"(first hearings {np.percentile(first_times, 95):5.1f}); each beside the round trip timed just before it: median "
+              f"{np.median(np.divide(times, yardsticks)):4.2f}, p95 {np.percentile(np.divide(times, yardsticks), 95):4.2f} round trips "
+              f"(their median {np.median(yardsticks):4.2f} ms)",
               flush=True)
         if refused:
             print(f"{'':52s}  refused {len(refused)} of {len(cases)} poses: {refused[0]}")
