@@ -23,7 +23,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from frontend.errors import AcousticSlamError
-from frontend.pulse import (HALF_WIDTH, REFIT_REACH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_rows,
+from frontend.pulse import (HALF_WIDTH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_rows,
                             within_reach)
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
@@ -74,10 +74,7 @@ class Peaks:
     delays_samples : (P,) array
         Arrival times in samples (sample k is time k / fs).
     amplitudes : (P,) array
-        Peak amplitudes (the fitted pulse amplitude for DEFAULT, else the sample value; given
-        `find_peaks_per_channel` a `diffuse_sigmas`, a peak that cannot stand out of the
-        diffuse floor, far from every one that can, is not fitted: its sample value, and its
-        time the three-point vertex's).
+        Peak amplitudes (the fitted pulse amplitude for DEFAULT, else the sample value).
     threshold : float
         The detection threshold used.
     noise_sigma : float
@@ -286,8 +283,7 @@ def find_peaks_per_channel(
     the pulse rings (see `rings`) each is fitted again with its strong neighbours' sidelobes
     taken out. With `diffuse_sigmas`, where a pulse's local floor is the room's diffuse tail
     (see `local_floor`), arrivals hidden beside it are looked for only if it stands that many
-    floors out (a reverberant tail is all bent pulses, and its weak ones are not heard), and a
-    peak that could not stand out so, far from any that could, is timed without a fit.
+    floors out (a reverberant tail is all bent pulses, and its weak ones are not heard).
     """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):
@@ -320,11 +316,6 @@ def find_peaks_per_channel(
     offsets = np.arange(n_rows) * width
     flat = h.reshape(-1)
     floors = _LocalFloors(h)
-    quiet = [np.zeros(0, dtype=np.int64)] * n_rows  # peaks timed by their vertex alone
-    if diffuse_sigmas is not None:
-        split = [_split_inaudible(floors, r, row, index, noise, bandwidth, diffuse_sigmas)
-                 for r, (row, index, noise) in enumerate(zip(h, indices, noises))]
-        indices, quiet = [index for index, _ in split], [inaudible for _, inaudible in split]
     initial = np.concatenate([offset + _three_point_delays(r, i) for offset, r, i in zip(offsets, h, indices)])
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
     tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)
@@ -363,45 +354,10 @@ def find_peaks_per_channel(
         noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     row_of = np.searchsorted(offsets, np.rint(tau), side="right") - 1
     return [
-        _with_quiet(Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth,
-                          cost[row_of == r], floors.at(r, tau[row_of == r] - offsets[r])), h[r], quiet[r], floors, r)
+        Peaks(tau[row_of == r] - offsets[r], amplitude[row_of == r], levels[r], noises[r], bandwidth, cost[row_of == r],
+              floors.at(r, tau[row_of == r] - offsets[r]))
         for r in range(n_rows)
     ]
-
-
-#: A peak that cannot stand out of the diffuse floor is fitted only within this many samples
-#: of one that can: the reach of a joint fit's refits and of a pulse's sidelobes.
-QUIET_REACH = max(REFIT_REACH, SIDELOBE_REACH)
-#: ... judged as this many times as strong as a pulse half a sample off its sample would be: a
-#: joint fit in a diffuse tail may take its neighbours' energy into one pulse (the fitted
-#: amplitude of the echoes that stood out was up to 1.32 times their largest sample in 99 %).
-QUIET_MARGIN = 1.25
-
-
-def _split_inaudible(floors, row, rir, index, noise, bandwidth, diffuse_sigmas):
-    """`index` (a row's local maxima) split into those the pulse fit times and those it need
-    not: a peak that would not stand out of the diffuse floor it lies on (see `stands_out`)
-    even QUIET_MARGIN times as strong as a pulse half a sample off its sample, farther than
-    QUIET_REACH samples from every one that might, touches no fit of a peak that is heard (a
-    reverberant tail holds hundreds of them)."""
-    largest = QUIET_MARGIN * np.abs(rir[index]) / np.sinc(0.5 * bandwidth)
-    audible = stands_out(largest, floors.at(row, index.astype(np.float64)), noise, diffuse_sigmas)
-    quiet = ~audible & ~within_reach(index.astype(np.float64), index[audible].astype(np.float64), QUIET_REACH)
-    return index[~quiet], index[quiet]
-
-
-def _with_quiet(peaks: Peaks, rir, quiet, floors, row) -> Peaks:
-    """`peaks` joined, in order of arrival, by the `quiet` peaks, timed by the three-point vertex,
-    their sample as amplitude and no residual: found, not heard (`observe_walls` counts them as
-    evidence of an echo, never as one)."""
-    if quiet.size == 0:
-        return peaks
-    delays = np.concatenate([peaks.delays_samples, _three_point_delays(rir, quiet)])
-    order = np.argsort(delays, kind="stable")
-    amplitudes = np.concatenate([peaks.amplitudes, rir[quiet]])[order]
-    residuals = np.concatenate([peaks.fit_residuals, np.zeros(quiet.size)])[order]
-    local = np.concatenate([peaks.local_floors, floors.at(row, quiet.astype(np.float64))])[order]
-    return Peaks(delays[order], amplitudes, peaks.threshold, peaks.noise_sigma, peaks.bandwidth, residuals, local)
 
 
 class _LocalFloors:

@@ -207,44 +207,6 @@ def test_looking_for_hidden_arrivals_only_beside_echoes_that_stand_out_hears_the
     np.testing.assert_allclose(heard[False], heard[True], atol=1e-6)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_peaks_that_cannot_stand_out_of_a_diffuse_tail_are_not_fitted_and_the_same_walls_are_heard(seed, monkeypatch):
-    """A response with a diffuse tail (built-in engine, reflection 0.9, random room and pose):
-    the peaks far from any that could stand out of the floor are timed without a fit, many of
-    them, and the walls heard are those heard with every peak fitted, to a micrometre."""
-    import frontend.peaks
-    from frontend import observe_walls
-    from frontend.array import DEFAULT_ARRAY
-    from sim import Pose, ShoeboxRoom, transducers
-    from sim.engines import BuiltinEngine
-
-    rng = np.random.default_rng(seed)
-    room = rng.uniform([4.0, 4.0, 2.6], [9.0, 9.0, 3.5])
-    body = transducers(Pose(*rng.uniform(1.0, room - 1.0), rng.uniform(-np.pi, np.pi)))
-    rirs = BuiltinEngine(ShoeboxRoom(room, 0.9), 2, diffuse=True).rirs(body.source, body.microphones, DEFAULT_ARRAY.fs,
-                                                                     DEFAULT_ARRAY.c, 8192, rng)
-    rirs = rirs + rng.normal(0.0, 1e-4 * np.abs(rirs).max(), rirs.shape)  # about what MLS-15 leaves at 30 dB
-    split = frontend.peaks._split_inaudible
-    quiet = []
-
-    def counted(*args):
-        fitted, inaudible = split(*args)
-        quiet.append(inaudible.size)
-        return fitted, inaudible
-
-    heard = {}
-    for fit_every_peak in (False, True):
-        if fit_every_peak:
-            monkeypatch.setattr(frontend.peaks, "_split_inaudible", lambda *args: (args[3], args[3][:0]))
-        else:
-            monkeypatch.setattr(frontend.peaks, "_split_inaudible", counted)
-        heard[fit_every_peak] = [(o.offset_m, *o.normal) for o in observe_walls(rirs, DEFAULT_ARRAY.fs)
-                                 if o.first_order_confidence >= 0.5]
-    assert sum(quiet) >= 20  # of the four channels
-    assert len(heard[False]) >= 4
-    np.testing.assert_allclose(heard[False], heard[True], atol=1e-6)
-
-
 @pytest.mark.parametrize("seed", range(4))
 def test_two_merged_pulses_are_resolved_where_one_is_known_from_elsewhere(seed):
     """Two pulses 0.3 to 1.2 samples apart through a 300-8000 Hz chain (B = 0.36) look like one;
