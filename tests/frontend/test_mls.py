@@ -40,7 +40,7 @@ def test_sequence_is_the_thesis_register_bit_for_bit(order, taps):
     assert mls(order).astype(int).tolist() == mls_new(order, taps)
 
 
-@pytest.mark.parametrize("order", [4, 10, 15])
+@pytest.mark.parametrize("order", [3, 4, 5, 10, 15])  # the transform's stages: two a pass, and one left or none
 def test_fft_and_hadamard_deconvolutions_agree_and_recover_the_rir(order):
     rng = np.random.default_rng(order)
     sequence = mls(order)

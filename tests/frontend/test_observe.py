@@ -580,3 +580,34 @@ def test_a_group_with_one_bent_peak_is_located_from_the_other_three():
     unaware, aware = located([False] * 4), located([False, False, True, False])
     assert np.linalg.norm(aware.positions[0] - source) < 0.2 * np.linalg.norm(unaware.positions[0] - source)
     assert np.trace(aware.covariances[0]) > np.trace(unaware.covariances[0])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_candidate_combinations_are_those_the_definition_gives(seed):
+    """`_feasible_combinations` against its definition written out by brute force: for every
+    peak of channel 0, the nearest MAX_CANDIDATES peaks of each other channel that the array's
+    size allows against it, every combination of those whose every pair the size allows.
+    Dense unsorted channels, as a reverberant tail gives, with ties left out by continuous
+    draws."""
+    import itertools
+
+    from frontend.grouping import MAX_CANDIDATES, _feasible_combinations
+
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(40, 100, 4)
+    delays = np.zeros((4, counts.max()))
+    for ch in range(4):
+        delays[ch, : counts[ch]] = rng.uniform(100.0, 600.0, counts[ch])
+    spacing = np.linalg.norm(DEFAULT_ARRAY.microphones[:, None] - DEFAULT_ARRAY.microphones[None], axis=-1) * FS / C
+    allowed = lambda i, a, j, b: abs(delays[i, a] - delays[j, b]) <= spacing[i, j] + 1.0  # noqa: E731
+    expected = []
+    for anchor in range(counts[0]):
+        options = [[anchor]]
+        for ch in range(1, 4):
+            nearest = sorted(range(counts[ch]), key=lambda k: abs(delays[ch, k] - delays[0, anchor]))[:MAX_CANDIDATES]
+            options.append([k for k in nearest if allowed(0, anchor, ch, k)])
+        expected += [row for row in itertools.product(*options)
+                     if all(allowed(i, row[i], j, row[j]) for i in range(4) for j in range(i))]
+    found = _feasible_combinations(delays, counts.astype(np.int64), np.ascontiguousarray(spacing), MAX_CANDIDATES)
+    assert len(expected) > 50
+    assert sorted(map(tuple, found.tolist())) == sorted(expected)
