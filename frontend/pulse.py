@@ -191,9 +191,10 @@ def _solve_in_place(a, b):
 
 @njit(cache=True)
 def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
-    """Joint Gauss-Newton on (A, tau) of a cluster's pulses (t, a updated in place), each on
-    the 5 samples around its centre: round(tau) as it moves, or, `pinned`, the given centres,
-    tau kept within half a sample of them. Returns the residual energy over the cluster's
+    """Joint Gauss-Newton on (A, tau) of a cluster's pulses (t, a updated in place; at most
+    CLUSTER_ITERATIONS steps, fewer once no delay moves CONVERGED_SAMPLES), each on the 5
+    samples around its centre: round(tau) as it moves, or, `pinned`, the given centres, tau
+    kept within half a sample of them. Returns the residual energy over the cluster's
     samples, each pulse's share of it (on its own support), and whether a centre ever moved
     from the one given (if not, the fit is the pinned one)."""
     m = t.size
