@@ -198,45 +198,61 @@ def has_fast_transform(sequence: ArrayLike) -> bool:
     return _hadamard_permutations(np.asarray(sequence, dtype=np.float64).tobytes()) is not None
 
 
+#: Channels transformed side by side: each butterfly works on all of them at once (a fixed
+#: count, which the compiler turns into vector instructions).
+LANES = 4
+
+
 @njit(cache=True)
 def _hadamard_correlation(y, window, gather, rir_samples):
     """The first `rir_samples` lags of each row's circular correlation z with the MLS,
     scattered by `window`, Walsh-Hadamard transformed in place and read out through `gather`,
     floor removed: the MLS autocorrelation is N at lag 0 and -1 elsewhere, so z = (N + 1) h -
-    sum(h), and sum(z) = sum(h) gives h = (z + sum(z)) / (N + 1) exactly."""
+    sum(h), and sum(z) = sum(h) gives h = (z + sum(z)) / (N + 1) exactly. The rows go
+    through LANES at a time, the last block's spare lanes zero."""
     rows, n = y.shape
     size = n + 1
     out = np.empty((rows, rir_samples))
-    values = np.empty(size)
-    for r in range(rows):
-        values[0] = 0.0
+    values = np.zeros((size, LANES))
+    for block in range(0, rows, LANES):
+        lanes = min(LANES, rows - block)
+        if lanes < LANES:
+            values[:, :] = 0.0
+        values[0, :] = 0.0
         for j in range(n):
-            values[window[j]] = y[r, j]
+            w = window[j]
+            for r in range(lanes):
+                values[w, r] = y[block + r, j]
         for i in range(0, size, 4):  # the first two butterfly stages at once
-            a, b, c, d = values[i], values[i + 1], values[i + 2], values[i + 3]
-            values[i], values[i + 1], values[i + 2], values[i + 3] = a + b + c + d, a - b + c - d, a + b - c - d, a - b - c + d
+            for r in range(LANES):
+                a, b, c, d = values[i, r], values[i + 1, r], values[i + 2, r], values[i + 3, r]
+                values[i, r], values[i + 1, r] = a + b + c + d, a - b + c - d
+                values[i + 2, r], values[i + 3, r] = a + b - c - d, a - b - c + d
         half = 4
         while 4 * half <= size:  # two stages a pass, halves h and 2 h: half the passes over memory
             for start in range(0, size, 4 * half):
                 for i in range(start, start + half):
-                    a, b, c, d = values[i], values[i + half], values[i + 2 * half], values[i + 3 * half]
-                    plus, minus = a + b, a - b
-                    values[i], values[i + 2 * half] = plus + (c + d), plus - (c + d)
-                    values[i + half], values[i + 3 * half] = minus + (c - d), minus - (c - d)
+                    for r in range(LANES):
+                        a, b, c, d = values[i, r], values[i + half, r], values[i + 2 * half, r], values[i + 3 * half, r]
+                        plus, minus = a + b, a - b
+                        values[i, r], values[i + 2 * half, r] = plus + (c + d), plus - (c + d)
+                        values[i + half, r], values[i + 3 * half, r] = minus + (c - d), minus - (c - d)
             half *= 4
         while half < size:  # an odd stage left
             for start in range(0, size, 2 * half):
                 for i in range(start, start + half):
-                    a, b = values[i], values[i + half]
-                    values[i], values[i + half] = a + b, a - b
+                    for r in range(LANES):
+                        a, b = values[i, r], values[i + half, r]
+                        values[i, r], values[i + half, r] = a + b, a - b
             half *= 2
         # the correlation is minus the transform, each nonzero index some lag's: the sum of
         # all N lags is minus the sum of those
-        total = 0.0
-        for i in range(1, size):
-            total -= values[i]
-        for k in range(rir_samples):
-            out[r, k] = (total - values[gather[k]]) / size
+        for r in range(lanes):
+            total = 0.0
+            for i in range(1, size):
+                total -= values[i, r]
+            for k in range(rir_samples):
+                out[block + r, k] = (total - values[gather[k], r]) / size
     return out
 
 
