@@ -158,10 +158,10 @@ def _inverse_filter(sequence_bytes: bytes) -> NDArray[np.complex128]:
     return spectrum
 
 
-@functools.lru_cache(maxsize=8)
 def _hadamard_permutations(sequence_bytes: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
     """Cohn & Lempel's two permutations for the +-1 sequence given (as float64 bytes), or None
-    where it is not an m-sequence of length 2^m - 1 (the transform would not hold).
+    where it is not an m-sequence of length 2^m - 1 (the transform would not hold). Kept, per
+    sequence, by `_permutations_of`.
 
     Its register's bits a (1 -> +1), an m-sequence, give s = -(-1)^a (the complement of an
     m-sequence is not one). With w_j the integer whose bit k is a[j + k] (the m-bit window at
@@ -193,9 +193,26 @@ def _hadamard_permutations(sequence_bytes: bytes) -> tuple[NDArray[np.int64], ND
     return window, gather
 
 
+#: The sequences the fast transform last looked at, with their permutations: found again by
+#: comparing their samples, some 10 us for MLS-15 (hashing the sequence's bytes for
+#: `_hadamard_permutations`' cache costs some 80 us, a tenth of a four-channel transform).
+_KNOWN_SEQUENCES: list[tuple[NDArray[np.float64], tuple[NDArray[np.int64], NDArray[np.int64]] | None]] = []
+
+
+def _permutations_of(sequence: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """`_hadamard_permutations` of a float64 `sequence`, from `_KNOWN_SEQUENCES` where it is there."""
+    for known, permutations in _KNOWN_SEQUENCES:
+        if known.shape == sequence.shape and np.array_equal(known, sequence):
+            return permutations
+    permutations = _hadamard_permutations(sequence.tobytes())
+    _KNOWN_SEQUENCES.insert(0, (sequence.copy(), permutations))
+    del _KNOWN_SEQUENCES[8:]
+    return permutations
+
+
 def has_fast_transform(sequence: ArrayLike) -> bool:
     """Whether `sequence` is a +-1 m-sequence, which `deconvolve_hadamard` deconvolves."""
-    return _hadamard_permutations(np.asarray(sequence, dtype=np.float64).tobytes()) is not None
+    return _permutations_of(np.asarray(sequence, dtype=np.float64)) is not None
 
 
 #: Channels transformed side by side: each butterfly works on all of them at once (a fixed
@@ -267,7 +284,7 @@ def deconvolve_hadamard(
     (`has_fast_transform`).
     """
     y, s = _check_period(recording, sequence, rir_samples)
-    permutations = _hadamard_permutations(s.tobytes())
+    permutations = _permutations_of(s)
     if permutations is None:
         raise AcousticSlamError("the fast Hadamard transform needs a +-1 MLS of length 2^m - 1 (an m-sequence)")
     return _by_transform(y, s, permutations, rir_samples)
@@ -277,7 +294,7 @@ def deconvolve_fastest(recording: ArrayLike, sequence: ArrayLike, *, rir_samples
     """`deconvolve_hadamard` where `sequence` is an m-sequence, else `deconvolve` (the sequence
     looked at once)."""
     y, s = _check_period(recording, sequence, rir_samples)
-    permutations = _hadamard_permutations(s.tobytes())
+    permutations = _permutations_of(s)
     if permutations is None:
         return deconvolve(y, s, rir_samples=rir_samples)
     return _by_transform(y, s, permutations, rir_samples)
