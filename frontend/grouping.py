@@ -414,10 +414,10 @@ def _with_shared_pairs(
     """`groups` with the pairs of combinations among `index` (C, 4), of peaks no group holds,
     that share the peaks of two or three channels (the floor and the ceiling nearly as far
     away, heard by three microphones at one time): each shared peak as strong as the two
-    echoes together (their own channels' amplitude x path), resolved by `merged_check` into two
-    arrivals either way round; of the ways to hand those to the two echoes, the one whose two
-    groups fit the ranges best, where both pass the gate and every other way fits worse by
-    SHARED_MARGIN_CHI2."""
+    echoes can add up to (their own channels' amplitude x path; see `_shared_pair_trials`),
+    resolved by `merged_check` into two arrivals either way round; of the ways to hand those to
+    the two echoes, the one whose two groups fit the ranges best, where both pass the gate and
+    every other way fits worse by SHARED_MARGIN_CHI2."""
     n_channels, n_peaks = log_strength.shape
     held = _holders(np.ascontiguousarray(groups.peak_index), n_peaks) >= 0
     free = np.flatnonzero(_all_free(index, held))
@@ -521,10 +521,12 @@ def _shares_peaks_of_two(index, a, b, first, log_strength, max_spread):
         if high - low > max_spread:
             return False
         own[which] = np.exp(total / count)
-    both = np.log(own[0] + own[1])
+    both, stronger = np.log(own[0] + own[1]), np.log(max(own[0], own[1]))
     for ch in range(n_channels):
-        if index[a, ch] == index[b, ch] and abs(log_strength[ch, index[a, ch]] - both) > max_spread:
-            return False
+        if index[a, ch] == index[b, ch]:
+            value = log_strength[ch, index[a, ch]]
+            if value > both + max_spread or value < stronger - max_spread:
+                return False
     return True
 
 
@@ -532,9 +534,11 @@ def _shares_peaks_of_two(index, a, b, first, log_strength, max_spread):
 def _shared_pair_trials(index, log_strength, max_spread):
     """The pairs (a, b) of combinations (rows of `index`) that hold the same peaks in two or
     three channels and differ in the others, where each shared peak is as strong as the two
-    echoes together: its amplitude x path (`log_strength`, per channel and peak) within
-    `max_spread` of the log of the sum of theirs, each echo's taken from its own channels (which
-    must agree within it). Pairs with their combinations in row order, (P, 2)."""
+    echoes can add up to: its amplitude x path (`log_strength`, per channel and peak) within
+    `max_spread` of the log of the range from the stronger's to the sum of theirs (two pulses
+    add up to their sum where they coincide, to little more than the stronger a pulse width
+    apart), each echo's taken from its own channels (which must agree within it). Pairs with
+    their combinations in row order, (P, 2)."""
     n_combinations, n_channels = index.shape
     found = []
     for first in range(n_channels):  # the first channel the two share

@@ -75,7 +75,8 @@ def no_staging_left(*places: Path) -> bool:
 
 
 def one_error_line(capsys, *words: str) -> str:
-    err = [line for line in capsys.readouterr().err.splitlines() if line.strip() and "step/s]" not in line]
+    # (the progress bar's lines aside: "step/s]", or "s/step]" where a step takes over a second)
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip() and not ("step/s]" in line or "s/step]" in line)]
     assert len(err) == 1, err
     assert "Traceback" not in err[0] and all(word in err[0] for word in words), err[0]
     return err[0]

@@ -182,16 +182,17 @@ def _first_order_arrivals(dims, pose):
     return np.linalg.norm(body.microphones[:, None] - images[None], axis=2) * FS / C
 
 
-def _merged_in(channels, walls, rng, draw_pose):
+def _merged_in(channels, walls, rng, draw_pose, apart=(0.0, 1.5)):
     """A random box (4-9 by 4-9 by 2.5-4 m) and pose from `draw_pose(rng, dims)` where the
-    echoes of the two `walls` arrive within 1.5 samples of each other at `channels`
-    microphones and more than 4 apart at the others: those peaks hold both."""
+    echoes of the two `walls` arrive `apart` (by default within 1.5 samples of each other) at
+    `channels` microphones and more than 4 apart at the others: those peaks hold both."""
     while True:
         dims = np.array([rng.uniform(4.0, 9.0), rng.uniform(4.0, 9.0), rng.uniform(2.5, 4.0)])
         pose = draw_pose(rng, dims)
         arrivals = _first_order_arrivals(dims, pose)
         gap = np.abs(arrivals[:, walls[0]] - arrivals[:, walls[1]])
-        if np.sum(gap < 1.5) == channels and np.all(gap[gap >= 1.5] > 4.0):
+        merged = (gap >= apart[0]) & (gap < apart[1])
+        if np.sum(merged) == channels and np.all(gap[~merged] > 4.0):
             return dims, pose
 
 
@@ -248,6 +249,26 @@ def test_floor_and_ceiling_three_microphones_hear_as_one_peak_are_both_heard():
     heard, invented = _heard_through_a_band([_merged_in(3, (4, 5), rng, middle) for _ in range(10)], (4, 5), rng)
     assert heard >= 16
     assert invented <= 5
+
+
+def test_floor_and_ceiling_a_pulse_width_apart_at_three_microphones_are_both_heard():
+    """Floor and ceiling 1.5 to 2.75 samples apart at the three base microphones (the robot
+    within a centimetre of half height; through 300-8000 Hz a pulse is 1 / B = 2.76 samples
+    wide at 44.1 kHz), the fourth apart: each base microphone hears one peak, little stronger
+    than either echo, since two band-limited pulses so far apart add up to far less than their
+    sum. Such a peak is still taken for the two (`grouping._shares_peaks_of_two`). In ten
+    random cases 18 of the 20 are heard usable, with 4 usable observations of no image source
+    up to order 3 (2 and 12 while the peak had to be as strong as the two together: a
+    robot driving at that height maps neither, and their echoes off other walls as walls)."""
+    def middle(rng, dims):
+        return Pose(rng.uniform(1.5, dims[0] - 1.5), rng.uniform(1.5, dims[1] - 1.5), dims[2] / 2 + rng.uniform(-0.01, 0.01),
+                    rng.uniform(-np.pi, np.pi))
+
+    rng = np.random.default_rng(1)
+    cases = [_merged_in(3, (4, 5), rng, middle, apart=(1.5, 2.75)) for _ in range(10)]
+    heard, invented = _heard_through_a_band(cases, (4, 5), rng)
+    assert heard >= 15
+    assert invented <= 6
 
 
 def test_two_echoes_the_other_channels_cannot_tell_apart_are_not_handed_out_by_chance():
