@@ -255,8 +255,12 @@ def group_consistent(
     log_strength = np.zeros(padded.shape)
     for channel, (amplitude, delays) in enumerate(zip(amplitudes, delays_samples)):
         log_strength[channel, : len(delays)] = np.log(np.maximum(np.abs(amplitude) * delays, 1e-300))
+    bent_peaks = np.zeros(padded.shape, dtype=bool)  # by channel and peak
+    for channel, flags in enumerate([] if bent is None else bent):
+        bent_peaks[channel, : len(flags)] = flags
     groups = _with_merged_pairs(groups, *feasible, log_strength, microphones, samples_per_metre, merged_check)
-    return _with_shared_pairs(groups, *feasible[:3], log_strength, microphones, samples_per_metre, merged_check, chi2_gate)
+    return _with_shared_pairs(groups, *feasible[:3], log_strength, bent_peaks, microphones, samples_per_metre, merged_check,
+                              chi2_gate)
 
 
 @njit(cache=True)
@@ -408,8 +412,8 @@ SHARED_MARGIN_CHI2 = 9.0
 
 def _with_shared_pairs(
     groups: Groups, index: NDArray[np.int64], times: NDArray[np.float64], sigmas: NDArray[np.float64],
-    log_strength: NDArray[np.float64], microphones: NDArray[np.float64], samples_per_metre: float,
-    merged_check: MergedCheck, chi2_gate: float,
+    log_strength: NDArray[np.float64], bent_peaks: NDArray[np.bool_], microphones: NDArray[np.float64],
+    samples_per_metre: float, merged_check: MergedCheck, chi2_gate: float,
 ) -> Groups:
     """`groups` with the pairs of combinations among `index` (C, 4), of peaks no group holds,
     that share the peaks of two or three channels (the floor and the ceiling nearly as far
@@ -423,7 +427,7 @@ def _with_shared_pairs(
     free = np.flatnonzero(_all_free(index, held))
     if free.size < 2:
         return groups
-    pairs = _shared_pair_trials(np.ascontiguousarray(index[free]), log_strength, np.log(AMPLITUDE_SPREAD))
+    pairs = _shared_pair_trials(np.ascontiguousarray(index[free]), log_strength, bent_peaks, np.log(AMPLITUDE_SPREAD))
     if pairs.shape[0] == 0:
         return groups
     pairs = free[pairs]
@@ -497,7 +501,7 @@ def _best_way(
 
 
 @njit(cache=True)
-def _shares_peaks_of_two(index, a, b, first, log_strength, max_spread):
+def _shares_peaks_of_two(index, a, b, first, log_strength, bent_peaks, max_spread):
     """Whether combinations a and b share peaks in two or three channels, `first` the first
     of them, and each shared peak is as strong as the two echoes together (see
     `_shared_pair_trials`)."""
@@ -525,20 +529,22 @@ def _shares_peaks_of_two(index, a, b, first, log_strength, max_spread):
     for ch in range(n_channels):
         if index[a, ch] == index[b, ch]:
             value = log_strength[ch, index[a, ch]]
-            if value > both + max_spread or value < stronger - max_spread:
+            least = stronger if bent_peaks[ch, index[a, ch]] else both
+            if value > both + max_spread or value < least - max_spread:
                 return False
     return True
 
 
 @njit(cache=True)
-def _shared_pair_trials(index, log_strength, max_spread):
+def _shared_pair_trials(index, log_strength, bent_peaks, max_spread):
     """The pairs (a, b) of combinations (rows of `index`) that hold the same peaks in two or
     three channels and differ in the others, where each shared peak is as strong as the two
     echoes can add up to: its amplitude x path (`log_strength`, per channel and peak) within
-    `max_spread` of the log of the range from the stronger's to the sum of theirs (two pulses
-    add up to their sum where they coincide, to little more than the stronger a pulse width
-    apart), each echo's taken from its own channels (which must agree within it). Pairs with
-    their combinations in row order, (P, 2)."""
+    `max_spread` of the log of the sum of theirs, each echo's taken from its own channels (which
+    must agree within it), or of anything from the stronger's to that sum where the peak's
+    fit was bent (`bent_peaks`, per channel and peak): two pulses add up to their sum where
+    they coincide, to little more than the stronger a pulse width apart, and there one pulse
+    fitted to both leaves a residual. Pairs with their combinations in row order, (P, 2)."""
     n_combinations, n_channels = index.shape
     found = []
     for first in range(n_channels):  # the first channel the two share
@@ -551,7 +557,7 @@ def _shared_pair_trials(index, log_strength, max_spread):
             for i in range(start, stop):
                 for j in range(i + 1, stop):
                     a, b = min(order[i], order[j]), max(order[i], order[j])
-                    if _shares_peaks_of_two(index, a, b, first, log_strength, max_spread):
+                    if _shares_peaks_of_two(index, a, b, first, log_strength, bent_peaks, max_spread):
                         found.append((a, b))
             start = stop
     pairs = np.empty((len(found), 2), dtype=np.int64)

@@ -256,7 +256,8 @@ def test_floor_and_ceiling_a_pulse_width_apart_at_three_microphones_are_both_hea
     within a centimetre of half height; through 300-8000 Hz a pulse is 1 / B = 2.76 samples
     wide at 44.1 kHz), the fourth apart: each base microphone hears one peak, little stronger
     than either echo, since two band-limited pulses so far apart add up to far less than their
-    sum. Such a peak is still taken for the two (`grouping._shares_peaks_of_two`). In ten
+    sum. Where one pulse's fit to such a peak was bent, it is still taken for the two
+    (`grouping._shares_peaks_of_two`). In ten
     random cases 18 of the 20 are heard usable, with 4 usable observations of no image source
     up to order 3 (2 and 12 while the peak had to be as strong as the two together: a
     robot driving at that height maps neither, and their echoes off other walls as walls)."""
