@@ -503,7 +503,7 @@ def _best_way(
 @njit(cache=True)
 def _shares_peaks_of_two(index, a, b, first, log_strength, bent_peaks, max_spread):
     """Whether combinations a and b share peaks in two or three channels, `first` the first
-    of them, and each shared peak is as strong as the two echoes together (see
+    of them, and each shared peak is as strong as the two echoes can add up to (see
     `_shared_pair_trials`)."""
     n_channels = index.shape[1]
     n_shared = 0
