@@ -52,7 +52,7 @@ from frontend.mls import mls
 from frontend.observe import RESPONSE_SAMPLES
 from frontend.settings import FrontendSettings
 from frontend.sweep import deconvolve_sweep, exponential_sweep
-from sim import Pose, ShoeboxRoom, add_noise, record, transducers
+from sim import Pose, Pulse, ShoeboxRoom, add_noise, record, transducers
 from sim.engines import BuiltinEngine, HybridEngine, transducer_band
 from sim.loudspeaker import distorted
 from sim.recording import fold_to_period
@@ -78,6 +78,9 @@ class World:
 #: The sweep lasts as long as an MLS-15 period.
 SWEEP = exponential_sweep(50.0, 20000.0, 32767 / DEFAULT_ARRAY.fs, DEFAULT_ARRAY.fs)
 BUILTIN = lambda room: BuiltinEngine(ShoeboxRoom(room, 0.2))  # noqa: E731
+#: where a filter shapes the arrivals, the built-in engine draws them as physical ones
+#: (`Scenario.arrival_pulse`): Peterson's truncated pulse changes shape between samples
+BUILTIN_SINC = lambda room: BuiltinEngine(ShoeboxRoom(room, 0.2), pulse=Pulse.SINC)  # noqa: E731
 HYBRID = lambda room: HybridEngine(tuple(room), 0.2, 0.1)  # noqa: E731
 WORLDS = {
     "built-in, order 2": World(BUILTIN),
@@ -95,12 +98,12 @@ WORLDS = {
         timing_floor_samples=0.13, max_latency_ms=0.0)),
     "built-in, air at 349 m/s (30 C)": World(BUILTIN, speed_of_sound=349.0),
     "built-in, sweep": World(BUILTIN, sweep=True),
-    "built-in, MLS, loudspeaker low-pass, no distortion": World(BUILTIN, distortion=0.0),
-    "built-in, sweep, loudspeaker low-pass, no distortion": World(BUILTIN, sweep=True, distortion=0.0),
-    "built-in, MLS, loudspeaker 2 % distortion": World(BUILTIN, distortion=0.02),
-    "built-in, sweep, loudspeaker 2 % distortion": World(BUILTIN, sweep=True, distortion=0.02),
-    "built-in, MLS, loudspeaker 10 % distortion": World(BUILTIN, distortion=0.1),
-    "built-in, sweep, loudspeaker 10 % distortion": World(BUILTIN, sweep=True, distortion=0.1),
+    "built-in, MLS, loudspeaker low-pass, no distortion": World(BUILTIN_SINC, distortion=0.0),
+    "built-in, sweep, loudspeaker low-pass, no distortion": World(BUILTIN_SINC, sweep=True, distortion=0.0),
+    "built-in, MLS, loudspeaker 2 % distortion": World(BUILTIN_SINC, distortion=0.02),
+    "built-in, sweep, loudspeaker 2 % distortion": World(BUILTIN_SINC, sweep=True, distortion=0.02),
+    "built-in, MLS, loudspeaker 10 % distortion": World(BUILTIN_SINC, distortion=0.1),
+    "built-in, sweep, loudspeaker 10 % distortion": World(BUILTIN_SINC, sweep=True, distortion=0.1),
     "built-in, 349 m/s, c measured": World(BUILTIN, speed_of_sound=349.0, frontend=FrontendSettings(estimate_speed_of_sound=True)),
 }
 NEAR_M = 4.0

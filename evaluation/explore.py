@@ -45,7 +45,7 @@ def simulated_world(settings: Settings) -> tuple[SimulatedWorld, ExcitationSigna
                                        DEFAULT_ARRAY.fs)
     engine: AcousticEngine
     if isinstance(room, ShoeboxRoom) and scenario.engine is Engine.BUILTIN:
-        engine = BuiltinEngine(room, scenario.image_order, diffuse=scenario.diffuse_tail)
+        engine = BuiltinEngine(room, scenario.image_order, scenario.arrival_pulse, diffuse=scenario.diffuse_tail)
     else:  # the scenario has checked that a polygon comes with pyroomacoustics
         engine = HybridEngine(room if isinstance(room, PolygonRoom) else scenario.room, 1.0 - scenario.wall_reflection**2,
                               scenario.scattering, scenario.material, scenario.hybrid_order, scenario.rays)

@@ -28,7 +28,7 @@ from slam.association import AssociationSettings
 from slam.backends import BackendKind
 from slam.ekf import EkfSettings
 from slam.factor_graph import FactorGraphSettings
-from sim import PolygonRoom, ShoeboxRoom
+from sim import PolygonRoom, Pulse, ShoeboxRoom
 from sim.engines import Engine
 from slam.planner import PlannerSettings
 
@@ -92,6 +92,13 @@ class Scenario:
         False, "built-in engine: add the diffuse tail of the orders the image sources leave out (Eyring's RT60)",
         flag="--diffuse-tail",
     )
+    pulse: Pulse | None = setting(
+        None, "built-in engine: how an arrival between two samples is drawn: 'peterson' (thesis eq. 2.3, a sinc kept "
+        "over 5 samples: the default frontend's own model), 'sinc' (pyroomacoustics' windowed sinc over 81 samples, "
+        "as a physical arrival) or 'rounded' (the nearest sample); unset: 'sinc' where a transducer band or the "
+        "loudspeaker's low-pass filters the arrivals (a truncated pulse's shape changes with where it falls between "
+        "samples, and a filter shows that), else 'peterson'", flag="--pulse",
+    )
     engine: Engine = setting(
         Engine.BUILTIN, "'builtin' (image sources) or 'pyroomacoustics' (hybrid: image sources and ray tracing)",
         flag="--engine",
@@ -131,6 +138,14 @@ class Scenario:
     )
 
     @property
+    def arrival_pulse(self) -> Pulse:
+        """How the built-in engine draws an arrival (`pulse`, or as its unset value says)."""
+        if self.pulse is not None:
+            return self.pulse
+        filtered = self.transducer_band is not None or self.loudspeaker_distortion is not None
+        return Pulse.SINC if filtered else Pulse.PETERSON
+
+    @property
     def wall_reflection(self) -> float:
         """The pressure reflection coefficient the walls have (from `absorption` if given)."""
         return self.reflection if self.absorption is None else float(np.sqrt(1.0 - self.absorption))
@@ -139,6 +154,8 @@ class Scenario:
         coerce_enum(self, "excitation", Excitation)
         coerce_enum(self, "backend", BackendSelection)
         coerce_enum(self, "engine", Engine)
+        if self.pulse is not None:
+            coerce_enum(self, "pulse", Pulse)
         check_bounds(self)
         if self.room_polygon is not None or self.height is not None:
             self._check_polygon()

@@ -27,7 +27,7 @@ REGULARIZATION = 1e-2
 def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     """The RIRs (M, N) with each channel's chain equalized to a sinc pulse, and that pulse's
     bandwidth B (as a fraction of the Nyquist band), given each channel's direct-sound delay
-    (samples)."""
+    (samples): the pulse of every channel is put where `aligned_delays` puts its direct sound."""
     m, n = rirs.shape
     # in single precision, as the deconvolution (`frontend.mls.deconvolve`)
     spectra = scipy.fft.rfft(rirs.astype(np.float32), axis=1)
@@ -48,12 +48,32 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> t
     passed = int(np.flatnonzero(passes)[-1]) + 1  # the target's bins: none above the band's top
     bandwidth = min(2.0 * float(frequency[passed - 1]), 1.0)
     amplitude = np.sqrt(power.max(axis=1, keepdims=True))
-    delays = np.asarray(direct_delays, dtype=np.float64)[:, None]
+    delays = aligned_delays(direct[:, :passed], np.asarray(direct_delays, dtype=np.float64), n)[:, None]
     target = (amplitude / bandwidth) * _delay_spectrum(delays, passed, n)
     gain = target * np.conj(direct[:, :passed]) / (power[:, :passed] + REGULARIZATION * power.max(axis=1, keepdims=True))
     # the bins above are zero: irfft pads them
     out = scipy.fft.irfft(spectra[:, :passed] * gain.astype(np.complex64), n, axis=1).astype(np.float64)
     return out, bandwidth
+
+
+def aligned_delays(spectra: NDArray[np.complex128], delays: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The direct sound's delays (samples) with their differences measured without a pulse
+    model: every channel hears the same chain, so the phase of its spectrum (`spectra`, the
+    first bins of an n-point transform) against the first channel's falls by 2 pi f times their
+    difference in delay, fitted by least squares weighted by the cross-spectrum's magnitude
+    (each channel first turned back by its whole samples, so the phase stays within pi). The
+    mean of `delays` is kept: a pulse model's fit of a pulse not its own is off by a part that
+    changes with where between samples each channel's pulse falls, and the equalizer would
+    lay that part on every echo of the channel."""
+    whole = np.floor(delays)
+    frequency = np.arange(spectra.shape[1]) / n
+    turned = spectra * np.exp(2j * np.pi * frequency[None, :] * (whole - whole[0])[:, None])
+    cross = turned * np.conj(turned[0])[None, :]
+    weight = np.abs(cross) * frequency[None, :] ** 2
+    phase = np.angle(cross)
+    slope = np.sum(weight * phase / np.maximum(frequency[None, :], 1e-300), axis=1) / np.maximum(np.sum(weight, axis=1), 1e-300)
+    relative = whole - whole[0] - slope / (2.0 * np.pi)
+    return relative + np.mean(delays - relative)
 
 
 #: `_delay_spectrum` takes the exponential at this many bins a block and once a block.

@@ -54,8 +54,8 @@ class AcousticEngine(Protocol):
 
 @dataclass(frozen=True)
 class BuiltinEngine:
-    """McGovern's image sources (thesis A.2) drawn with Peterson's pulse (eq. 2.3), and, if
-    `diffuse`, the diffuse tail of the orders they leave out (`sim.diffuse`)."""
+    """McGovern's image sources (thesis A.2) drawn with Peterson's pulse (eq. 2.3) or another
+    `pulse`, and, if `diffuse`, the diffuse tail of the orders they leave out (`sim.diffuse`)."""
 
     room: ShoeboxRoom
     image_order: int = 2

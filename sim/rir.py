@@ -1,4 +1,5 @@
-"""Room impulse responses from image sources: integer-rounded or Peterson fractional delay."""
+"""Room impulse responses from image sources: integer-rounded, Peterson's fractional delay, or
+pyroomacoustics' windowed sinc."""
 
 from __future__ import annotations
 
@@ -16,6 +17,12 @@ from sim.validation import finite_array, positive
 #: Peterson's pulse (thesis eq. 2.3): sinc(omega_c t) with omega_c = 3/5 pi, kept over +-2 samples.
 PETERSON_CUTOFF = 0.6
 PETERSON_HALF_WIDTH = 2
+#: pyroomacoustics' fractional delay filter (`utilities.fractional_delay`, 81 taps): a full-band
+#: sinc under a Hann window of the taps. Peterson's pulse is kept on the 5 samples round the
+#: arrival, so its shape, and its spectrum, change with where it falls between two samples;
+#: this one's do not, to some 1e-3 (a physical arrival's do not at all).
+SINC_HALF_WIDTH = 40
+_SINC_WINDOW = np.hanning(2 * SINC_HALF_WIDTH + 1)
 
 
 class Pulse(enum.Enum):
@@ -23,19 +30,28 @@ class Pulse(enum.Enum):
 
     ROUNDED = "rounded"  # Allen & Berkley: the nearest sample (the thesis's mapping runs)
     PETERSON = "peterson"  # Peterson 1986: sinc(3/5 (k - tau)) for k within +-2 of round(tau)
+    SINC = "sinc"  # pyroomacoustics: sinc(k - tau) under a Hann window, k within +-40 of round(tau)
 
 
 def pulse_taps(pulse: Pulse) -> NDArray[np.int64]:
     """Sample offsets from round(tau) that an arrival writes to."""
     if pulse is Pulse.ROUNDED:
         return np.zeros(1, dtype=np.int64)
+    if pulse is Pulse.SINC:
+        return np.arange(-SINC_HALF_WIDTH, SINC_HALF_WIDTH + 1)
     return np.arange(-PETERSON_HALF_WIDTH, PETERSON_HALF_WIDTH + 1)
 
 
-def pulse_values(pulse: Pulse, offsets_samples: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The pulse evaluated `offsets_samples` (k - tau) from its centre."""
+def pulse_values(
+    pulse: Pulse, offsets_samples: NDArray[np.float64], taps: NDArray[np.int64] | None = None
+) -> NDArray[np.float64]:
+    """The pulse evaluated `offsets_samples` (k - tau) from its centre, at `taps` (k - round(tau),
+    broadcast against the offsets; by default the offsets rounded)."""
     if pulse is Pulse.ROUNDED:
         return np.ones_like(offsets_samples)
+    if pulse is Pulse.SINC:  # the window is the taps', as pyroomacoustics has it
+        tap = np.rint(offsets_samples).astype(np.int64) if taps is None else np.asarray(taps)
+        return _SINC_WINDOW[np.clip(tap + SINC_HALF_WIDTH, 0, 2 * SINC_HALF_WIDTH)] * np.sinc(offsets_samples)
     return np.sinc(PETERSON_CUTOFF * offsets_samples)
 
 
@@ -66,7 +82,7 @@ def render_rirs(
     n_channels = tau.shape[0]
     taps = pulse_taps(pulse)
     sample = np.rint(tau)[..., None].astype(np.int64) + taps  # (M, K, T)
-    values = amp[..., None] * pulse_values(pulse, sample - tau[..., None])
+    values = amp[..., None] * pulse_values(pulse, sample - tau[..., None], taps)
     keep = (sample >= 0) & (sample < length)
     channel = np.broadcast_to(np.arange(n_channels)[:, None, None], sample.shape)
     flat = (channel * length + sample)[keep]
@@ -137,7 +153,7 @@ def room_response(
     distances = images.distances_to(mics)  # (M, K)
     delays = distances * fs / c
     if length is None:
-        length = int(np.ceil(delays.max())) + PETERSON_HALF_WIDTH + 3
+        length = int(np.ceil(delays.max())) + int(pulse_taps(pulse).max()) + 3
     elif int(length) != length or length <= 0:
         raise SimulationError(f"the RIR length must be a positive whole number of samples, got {length}")
     amplitudes = images.gains[None, :] / np.maximum(distances, 1e-9)

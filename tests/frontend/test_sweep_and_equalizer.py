@@ -2,15 +2,16 @@
 equalization by its own direct sound."""
 
 import numpy as np
+import pytest
 from scipy.signal import fftconvolve
 
 from frontend import impulse_responses, observe_walls
 from frontend.array import DEFAULT_ARRAY
 from frontend.direct_sound import measure_direct_sound
-from frontend.equalizer import equalize
+from frontend.equalizer import aligned_delays, equalize
 from frontend.mls import mls
 from frontend.sweep import deconvolve_sweep, exponential_sweep
-from sim import Pose, ShoeboxRoom, record, transducers
+from sim import Pose, Pulse, ShoeboxRoom, record, render_rirs, transducers
 from sim.engines import BuiltinEngine, transducer_band
 from sim.loudspeaker import distorted
 
@@ -48,14 +49,16 @@ def test_distortion_stays_out_of_the_sweeps_response_and_spikes_the_mls():
     assert np.max(np.abs(spiky[:590] - linear[:590])) > 10 * np.max(np.abs(dirty[before] - clean[before]))
 
 
-def test_a_band_passed_chain_is_equalized_to_the_pulse_model():
+@pytest.mark.parametrize("pulse", [Pulse.PETERSON, Pulse.SINC])
+def test_a_band_passed_chain_is_equalized_to_the_pulse_model(pulse):
     """A 300-8000 Hz Butterworth chain: the sinc model misfits its direct sound by some 10 %;
     equalized by that direct sound it fits to within 1 %, and the walls heard come out within a
-    millimetre, at their own times (the equalizer adds no delay)."""
+    millimetre, at their own times (the equalizer adds no delay). Both ways of drawing an
+    arrival between samples: the thesis's truncated pulse and a physical one."""
     room = ShoeboxRoom((6.0, 5.0, 3.0), 0.5)
     pose = Pose(2.0, 1.6, 1.3, 0.4)
     body = transducers(pose, DEFAULT_ARRAY)
-    rirs = BuiltinEngine(room).rirs(body.source, body.microphones, FS, 343.0, 8192, np.random.default_rng(0))
+    rirs = BuiltinEngine(room, pulse=pulse).rirs(body.source, body.microphones, FS, 343.0, 8192, np.random.default_rng(0))
     passed = transducer_band(rirs, FS, (300.0, 8000.0))
     before = measure_direct_sound(passed, DEFAULT_ARRAY, FS, 343.0)
     assert before.model_misfit > 0.05
@@ -75,3 +78,21 @@ def test_a_band_passed_chain_is_equalized_to_the_pulse_model():
         if normals[wall] @ o.normal > np.cos(np.deg2rad(5.0)) and abs(o.offset_m - offsets[wall]) < 0.1:
             errors[wall] = abs(o.offset_m - offsets[wall])
     assert len(errors) >= 3 and max(errors.values()) < 1e-3
+
+
+def test_the_direct_sounds_are_aligned_without_a_pulse_model():
+    """Four channels hear one chain that rolls off gently (a loudspeaker's first-order low-pass
+    at 4 kHz), the direct sound at fractional delays: the sinc model's fit of a pulse not its
+    own is off by a part that changes with the fraction, the cross-spectra's phase is not."""
+    n = 4096
+    delays = DEFAULT_ARRAY.direct_distances_m * FS / 343.0 + 30.0  # a latency: room for the window
+    frequency = np.fft.rfftfreq(n, 1.0 / FS)
+    arrivals = render_rirs(delays[:, None], np.ones((4, 1)), n, Pulse.SINC)
+    heard = np.fft.irfft(np.fft.rfft(arrivals, axis=1) / (1.0 + 1j * frequency / 4000.0), n, axis=1)
+    fitted = measure_direct_sound(heard, DEFAULT_ARRAY, FS, 343.0, 300).delays_samples
+    spectra = np.fft.rfft(heard * (np.arange(n) < 120), axis=1)  # the direct sounds alone
+    aligned = aligned_delays(spectra[:, : n // 2], fitted, n)
+    true_differences, fit_differences = np.diff(delays), np.diff(fitted)
+    assert np.max(np.abs(fit_differences - true_differences)) > 0.05  # 0.25 samples at this latency
+    np.testing.assert_allclose(np.diff(aligned), true_differences, atol=5e-3)
+    assert np.mean(aligned) == pytest.approx(np.mean(fitted))
