@@ -7,9 +7,16 @@ its own shape), each channel is filtered by target / measured, with the target a
 the direct sound's own delay and amplitude over the band the chain passes, and the division
 regularized where the chain passes little (Wiener). Every arrival goes through the same chain,
 so every echo comes out as the pulse the frontend models, at its own time.
+
+That pulse spans a band with sharp edges, so it rings: its sidelobes fall off only as one over
+the distance, and the direct sound's, far the strongest arrival, still lie on echoes hundreds
+of samples later. The direct sound alone, equalized, is known over the whole response, so its
+ringing can be taken out (`Equalized.without_direct_ringing`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
@@ -24,10 +31,39 @@ PASSBAND_FRACTION = 0.1
 REGULARIZATION = 1e-2
 
 
-def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-    """The RIRs (M, N) with each channel's chain equalized to a sinc pulse, and that pulse's
-    bandwidth B (as a fraction of the Nyquist band), given each channel's direct-sound delay
-    (samples): the pulse of every channel is put where `aligned_delays` puts its direct sound."""
+@dataclass(frozen=True, eq=False)
+class Equalized:
+    """RIRs equalized with their own direct sound.
+
+    Attributes
+    ----------
+    rirs : (M, N) array
+        Each channel's chain equalized to a sinc pulse.
+    bandwidth : float
+        That pulse's bandwidth B, as a fraction of the Nyquist band.
+    direct : (M, N) array
+        The direct sound alone (the samples the equalizer measured it on), equalized the same
+        way: its pulse and its ringing over the whole response.
+    """
+
+    rirs: NDArray[np.float64]
+    bandwidth: float
+    direct: NDArray[np.float64]
+
+    def without_direct_ringing(self, delays: NDArray[np.float64], kept: int) -> NDArray[np.float64]:
+        """The equalized RIRs less the direct sound's ringing, except within `kept` samples of
+        its arrival at each channel's `delays` (samples), where the direct sound stays whole."""
+        ringing = self.direct.copy()
+        for channel, delay in enumerate(delays):
+            centre = int(np.rint(delay))
+            ringing[channel, max(centre - kept, 0) : centre + kept + 1] = 0.0
+        return self.rirs - ringing
+
+
+def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> Equalized:
+    """The RIRs (M, N) with each channel's chain equalized to a sinc pulse, given each channel's
+    direct-sound delay (samples): the pulse of every channel is put where `aligned_delays`
+    puts its direct sound."""
     m, n = rirs.shape
     # in single precision, as the deconvolution (`frontend.mls.deconvolve`)
     spectra = scipy.fft.rfft(rirs.astype(np.float32), axis=1)
@@ -52,8 +88,10 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> t
     target = (amplitude / bandwidth) * _delay_spectrum(delays, passed, n)
     gain = target * np.conj(direct[:, :passed]) / (power[:, :passed] + REGULARIZATION * power.max(axis=1, keepdims=True))
     # the bins above are zero: irfft pads them
-    out = scipy.fft.irfft(spectra[:, :passed] * gain.astype(np.complex64), n, axis=1).astype(np.float64)
-    return out, bandwidth
+    gain = gain.astype(np.complex64)
+    out = scipy.fft.irfft(spectra[:, :passed] * gain, n, axis=1).astype(np.float64)
+    alone = scipy.fft.irfft(direct[:, :passed] * gain, n, axis=1).astype(np.float64)
+    return Equalized(out, bandwidth, alone)
 
 
 def aligned_delays(spectra: NDArray[np.complex128], delays: NDArray[np.float64], n: int) -> NDArray[np.float64]:

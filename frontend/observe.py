@@ -24,7 +24,8 @@ from frontend.grouping import AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_S
 from frontend.images import explained_kernel, partner_kernel
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve_fastest
-from frontend.peaks import DIFFUSE_FACTOR, PeakMethod, find_peaks, find_peaks_per_channel, rings, stands_out
+from frontend.peaks import (DIFFUSE_FACTOR, SIDELOBE_SAMPLES, PeakMethod, find_peaks, find_peaks_per_channel, noise_floors,
+                            rings, stands_out)
 from frontend.pulse import (HALF_WIDTH, NEIGHBOUR_ERROR, fit_merged_pulses, neighbour_timing_error, pair_timing_error,
                             timing_information)
 from frontend.settings import FrontendMethod, FrontendSettings
@@ -249,8 +250,14 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     direct = measure_direct_sound(h, array, fs, c, max_latency)
     if settings.equalize_misfit is not None and direct.model_misfit > settings.equalize_misfit:
         # the chain's pulse is not the model's: equalize it with its own direct sound, then look again
-        h, _ = equalize(h, direct.delays_samples)
-        direct = measure_direct_sound(h, array, fs, c, max_latency)
+        equalized = equalize(h, direct.delays_samples)
+        direct = measure_direct_sound(equalized.rirs, array, fs, c, max_latency)
+        # the direct sound's ringing lies on every echo after it: out, but for the direct sound
+        # itself, which the tests of its shape below still look at
+        h = equalized.without_direct_ringing(direct.delays_samples, SIDELOBE_SAMPLES)
+        ringing = equalized.rirs
+    else:
+        ringing = h
     latency = direct.latency_samples
     if settings.estimate_speed_of_sound:
         measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
@@ -270,10 +277,13 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     found_delays: list[NDArray[np.float64]] = []
     found_strengths: list[NDArray[np.float64]] = []
     expected = None if expected_planes is None else _expected_delays(expected_planes, array, samples_per_metre) + latency
+    # the noise as the end of the response shows it, with every arrival's ringing in: the
+    # thresholds on it were set that way
+    end_noises = noise_floors(ringing, end)
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
-        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas,
+        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises,
     )):
         assert peaks.fit_residuals is not None and peaks.local_floors is not None  # the pulse fit leaves both
         found_delays.append(peaks.delays_samples - latency)

@@ -271,8 +271,10 @@ def find_peaks_per_channel(
     expected_sigmas: float = EXPECTED_SIGMAS,
     sidelobe_refit: bool = True,
     diffuse_sigmas: float | None = None,
+    noises: list[float] | None = None,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
+    Each row's noise sigma is `noises`, or measured on its end (`noise_floors`).
 
     `sidelobes` is the pulse's sidelobe level (see `sidelobe_level`); by default it is
     measured, like the bandwidth, on each row's strongest peak. `expected` (M, K) are arrival
@@ -293,7 +295,7 @@ def find_peaks_per_channel(
     strongest = np.argmax(h, axis=1)
     if sidelobes is None:
         sidelobes = max(sidelobe_level(row, int(k)) for row, k in zip(h, strongest))
-    noises = noise_floors(h, end)
+    noises = noise_floors(h, end) if noises is None else list(noises)
     levels = [detection_threshold(noise, row, detection_sigmas) if threshold is None else float(threshold) for noise, row in zip(noises, h)]
     indices = [local_maxima(row, level, int(start), end, sidelobes) for row, level in zip(h, levels)]
     lowest = list(levels)  # the least threshold a row's peaks may have passed

@@ -53,8 +53,9 @@ def test_distortion_stays_out_of_the_sweeps_response_and_spikes_the_mls():
 def test_a_band_passed_chain_is_equalized_to_the_pulse_model(pulse):
     """A 300-8000 Hz Butterworth chain: the sinc model misfits its direct sound by some 10 %;
     equalized by that direct sound it fits to within 1 %, and the walls heard come out within a
-    millimetre, at their own times (the equalizer adds no delay). Both ways of drawing an
-    arrival between samples: the thesis's truncated pulse and a physical one."""
+    millimetre and a half, at their own times (the equalizer adds no delay). Both ways of
+    drawing an arrival between samples: the thesis's truncated pulse and a physical one (with
+    which, its direct sound's ringing taken out, the sixth wall is heard too, 1.1 mm off)."""
     room = ShoeboxRoom((6.0, 5.0, 3.0), 0.5)
     pose = Pose(2.0, 1.6, 1.3, 0.4)
     body = transducers(pose, DEFAULT_ARRAY)
@@ -62,7 +63,8 @@ def test_a_band_passed_chain_is_equalized_to_the_pulse_model(pulse):
     passed = transducer_band(rirs, FS, (300.0, 8000.0))
     before = measure_direct_sound(passed, DEFAULT_ARRAY, FS, 343.0)
     assert before.model_misfit > 0.05
-    equalized, bandwidth = equalize(passed, before.delays_samples)
+    result = equalize(passed, before.delays_samples)
+    equalized, bandwidth = result.rirs, result.bandwidth
     after = measure_direct_sound(equalized, DEFAULT_ARRAY, FS, 343.0)
     assert after.model_misfit < 0.01 and 0.36 < bandwidth < 0.6  # the chain is 20 dB down at 8 to 13 kHz
     np.testing.assert_allclose(after.delays_samples, before.delays_samples, atol=0.5)
@@ -77,7 +79,7 @@ def test_a_band_passed_chain_is_equalized_to_the_pulse_model(pulse):
         # phantom tests; bench_real_rooms counts them)
         if normals[wall] @ o.normal > np.cos(np.deg2rad(5.0)) and abs(o.offset_m - offsets[wall]) < 0.1:
             errors[wall] = abs(o.offset_m - offsets[wall])
-    assert len(errors) >= 3 and max(errors.values()) < 1e-3
+    assert len(errors) >= 3 and max(errors.values()) < 1.5e-3
 
 
 def test_the_direct_sounds_are_aligned_without_a_pulse_model():
@@ -96,3 +98,20 @@ def test_the_direct_sounds_are_aligned_without_a_pulse_model():
     assert np.max(np.abs(fit_differences - true_differences)) > 0.05  # 0.25 samples at this latency
     np.testing.assert_allclose(np.diff(aligned), true_differences, atol=5e-3)
     assert np.mean(aligned) == pytest.approx(np.mean(fitted))
+
+
+def test_the_direct_sounds_ringing_is_taken_off_the_echoes():
+    """The direct sound and one wall's echo, as physical arrivals through 300-8000 Hz, no noise.
+    The equalized pulse spans a band with sharp edges and rings, its sidelobes falling as one
+    over the distance: the direct sound's, some 30 times the echo, bent the echo's timing by
+    up to 0.016 samples a channel (a 0.09 deg wall) before they were taken out."""
+    pose = Pose(3.0, 2.5, 1.2, 0.7)
+    body = transducers(pose, DEFAULT_ARRAY)
+    wall = ShoeboxRoom((6.0, 5.0, 3.0)).planes[0]  # x = 0, 3 m away
+    image = body.source - 2.0 * (wall[:3] @ body.source + wall[3]) * wall[:3]
+    paths = np.column_stack([np.linalg.norm(body.microphones - body.source, axis=1),
+                             np.linalg.norm(body.microphones - image, axis=1)])
+    rirs = render_rirs(paths * FS / 343.0 + 40.0, 0.9 ** np.arange(2) / paths, 16384, Pulse.SINC)
+    (heard,) = observe_walls(transducer_band(rirs, FS, (300.0, 8000.0)), FS)
+    np.testing.assert_allclose(heard.delays, paths[:, 1] * FS / 343.0, atol=2e-3)
+    assert heard.offset_m == pytest.approx(3.0, abs=1e-4)
