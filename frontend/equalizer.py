@@ -107,9 +107,9 @@ def aligned_delays(spectra: NDArray[np.complex128], delays: NDArray[np.float64],
     frequency = np.arange(spectra.shape[1]) / n
     turned = spectra * np.exp(2j * np.pi * frequency[None, :] * (whole - whole[0])[:, None])
     cross = turned * np.conj(turned[0])[None, :]
-    weight = np.abs(cross) * frequency[None, :] ** 2
-    phase = np.angle(cross)
-    slope = np.sum(weight * phase / np.maximum(frequency[None, :], 1e-300), axis=1) / np.maximum(np.sum(weight, axis=1), 1e-300)
+    weight = np.abs(cross)
+    # phase = -2 pi f d: d by least squares through the origin
+    slope = np.sum(weight * frequency * np.angle(cross), axis=1) / np.maximum(np.sum(weight * frequency**2, axis=1), 1e-300)
     relative = whole - whole[0] - slope / (2.0 * np.pi)
     return relative + np.mean(delays - relative)
 
