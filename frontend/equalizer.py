@@ -12,6 +12,19 @@ That pulse spans a band with sharp edges, so it rings: its sidelobes fall off on
 the distance, and the direct sound's, far the strongest arrival, still lie on echoes hundreds
 of samples later. The direct sound alone, equalized, is known over the whole response, so its
 ringing can be taken out (`Equalized.without_direct_ringing`).
+
+The direct sound is measured on a window of BEFORE_SAMPLES + AFTER_SAMPLES samples, which cannot
+tell the chain below one cycle over that window (689 Hz at 44.1 kHz). Where the chain has a low
+edge (a band-pass: the window's spectrum at 0 Hz below PASSBAND_FRACTION of its peak power),
+that edge rings for milliseconds, past the window: there the division
+restores what the window holds, not the chain, and the chain's slow ringing is left on every
+later arrival, the direct sound's far the strongest. Through such a chain the echoes are timed
+without that band (`Equalized.rirs`, the target tapered to zero below it: the band carries a
+less than a thousandth of the pulse's timing information); the response with it (`Equalized.whole`)
+is the one the noise and the diffuse floor are measured on, as the thresholds on them were set.
+A chain that passes the lowest frequencies (a loudspeaker's low-pass alone) keeps them: there
+they are the echoes' own, and taking them out costs walls (an exponential sweep through such a
+loudspeaker heard 80 % of them, and 76 % without that band).
 """
 
 from __future__ import annotations
@@ -29,6 +42,9 @@ AFTER_SAMPLES = 56
 #: peak; the division is regularized by this fraction of the peak power.
 PASSBAND_FRACTION = 0.1
 REGULARIZATION = 1e-2
+#: Below this frequency (cycles per sample: one cycle over the direct sound's window) the
+#: target of a chain with a low edge falls to zero as a raised cosine.
+RESOLVED_FREQUENCY = 1.0 / (BEFORE_SAMPLES + AFTER_SAMPLES)
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,26 +54,33 @@ class Equalized:
     Attributes
     ----------
     rirs : (M, N) array
-        Each channel's chain equalized to a sinc pulse.
+        Each channel's chain equalized to a sinc pulse, without the band below
+        RESOLVED_FREQUENCY where the chain has a low edge.
     bandwidth : float
         That pulse's bandwidth B, as a fraction of the Nyquist band.
     direct : (M, N) array
         The direct sound alone (the samples the equalizer measured it on), equalized the same
         way: its pulse and its ringing over the whole response.
+    whole, whole_direct : (M, N) arrays
+        The same two with the band below RESOLVED_FREQUENCY kept (where the chain has no low
+        edge, `rirs` and `direct` themselves).
     """
 
     rirs: NDArray[np.float64]
     bandwidth: float
     direct: NDArray[np.float64]
+    whole: NDArray[np.float64]
+    whole_direct: NDArray[np.float64]
 
-    def without_direct_ringing(self, delays: NDArray[np.float64], kept: int) -> NDArray[np.float64]:
-        """The equalized RIRs less the direct sound's ringing, except within `kept` samples of
-        its arrival at each channel's `delays` (samples), where the direct sound stays whole."""
-        ringing = self.direct.copy()
+    def without_direct_ringing(self, delays: NDArray[np.float64], kept: int, whole: bool = False) -> NDArray[np.float64]:
+        """The equalized RIRs (`whole`: with the band below RESOLVED_FREQUENCY) less the direct
+        sound's ringing, except within `kept` samples of its arrival at each channel's `delays`
+        (samples), where the direct sound stays whole."""
+        ringing = (self.whole_direct if whole else self.direct).copy()
         for channel, delay in enumerate(delays):
             centre = int(np.rint(delay))
             ringing[channel, max(centre - kept, 0) : centre + kept + 1] = 0.0
-        return self.rirs - ringing
+        return (self.whole if whole else self.rirs) - ringing
 
 
 def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> Equalized:
@@ -89,9 +112,13 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> E
     gain = target * np.conj(direct[:, :passed]) / (power[:, :passed] + REGULARIZATION * power.max(axis=1, keepdims=True))
     # the bins above are zero: irfft pads them
     gain = gain.astype(np.complex64)
-    out = scipy.fft.irfft(spectra[:, :passed] * gain, n, axis=1).astype(np.float64)
-    alone = scipy.fft.irfft(direct[:, :passed] * gain, n, axis=1).astype(np.float64)
-    return Equalized(out, bandwidth, alone)
+    both = np.concatenate([spectra[:, :passed] * gain, direct[:, :passed] * gain])
+    if mean_power[0] >= PASSBAND_FRACTION * mean_power.max():  # no low edge: the window holds the chain's low band
+        out = scipy.fft.irfft(both, n, axis=1).astype(np.float64)
+        return Equalized(out[:m], bandwidth, out[m:], out[:m], out[m:])
+    resolved = 0.5 - 0.5 * np.cos(np.pi * np.minimum(frequency[:passed] / RESOLVED_FREQUENCY, 1.0))
+    out = scipy.fft.irfft(np.concatenate([both * resolved.astype(np.float32), both]), n, axis=1).astype(np.float64)
+    return Equalized(out[:m], bandwidth, out[m : 2 * m], out[2 * m : 3 * m], out[3 * m :])
 
 
 def aligned_delays(spectra: NDArray[np.complex128], delays: NDArray[np.float64], n: int) -> NDArray[np.float64]:

@@ -255,9 +255,10 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         # the direct sound's ringing lies on every echo after it: out, but for the direct sound
         # itself, which the tests of its shape below still look at
         h = equalized.without_direct_ringing(direct.delays_samples, SIDELOBE_SAMPLES)
-        ringing = equalized.rirs
+        # the noise and the diffuse floor as the thresholds on them were set: over the whole band
+        ringing, floored = equalized.whole, equalized.without_direct_ringing(direct.delays_samples, SIDELOBE_SAMPLES, whole=True)
     else:
-        ringing = h
+        ringing = floored = h
     latency = direct.latency_samples
     if settings.estimate_speed_of_sound:
         measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
@@ -283,7 +284,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
-        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises,
+        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises, floor_rirs=floored,
     )):
         assert peaks.fit_residuals is not None and peaks.local_floors is not None  # the pulse fit leaves both
         found_delays.append(peaks.delays_samples - latency)

@@ -272,9 +272,11 @@ def find_peaks_per_channel(
     sidelobe_refit: bool = True,
     diffuse_sigmas: float | None = None,
     noises: list[float] | None = None,
+    floor_rirs: NDArray[np.float64] | None = None,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
-    Each row's noise sigma is `noises`, or measured on its end (`noise_floors`).
+    Each row's noise sigma is `noises`, or measured on its end (`noise_floors`), and the local
+    floors are measured on `floor_rirs` (M, N), or on `rirs`.
 
     `sidelobes` is the pulse's sidelobe level (see `sidelobe_level`); by default it is
     measured, like the bandwidth, on each row's strongest peak. `expected` (M, K) are arrival
@@ -317,7 +319,7 @@ def find_peaks_per_channel(
         bandwidth = estimate_bandwidth(h, strongest)
     offsets = np.arange(n_rows) * width
     flat = h.reshape(-1)
-    floors = _LocalFloors(h)
+    floors = _LocalFloors(h if floor_rirs is None else np.asarray(floor_rirs, dtype=np.float64))
     initial = np.concatenate([offset + _three_point_delays(r, i) for offset, r, i in zip(offsets, h, indices)])
     tau, amplitude, cost = fit_pulses(flat, initial, bandwidth)
     tau, amplitude, cost = _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth)

@@ -115,3 +115,51 @@ def test_the_direct_sounds_ringing_is_taken_off_the_echoes():
     (heard,) = observe_walls(transducer_band(rirs, FS, (300.0, 8000.0)), FS)
     np.testing.assert_allclose(heard.delays, paths[:, 1] * FS / 343.0, atol=2e-3)
     assert heard.offset_m == pytest.approx(3.0, abs=1e-4)
+
+
+def test_the_chains_slow_ringing_is_left_out_of_the_echoes_timing():
+    """The direct sound and the echo of a wall 0.8 m away, a ninth as strong and 174 samples
+    later, as physical arrivals through 300-8000 Hz, no noise. The chain's low edge rings for
+    milliseconds, past the direct sound's 64-sample window, which cannot measure the chain
+    below 689 Hz: with that band kept, the direct sound's slow ringing lay on the echo at a
+    tenth of the echo's height and bent its timing by up to 0.08 samples in one channel (0.2 mm
+    on the wall). The echoes are timed without that band."""
+    pose = Pose(0.8, 2.5, 1.5, 2.0)
+    body = transducers(pose, DEFAULT_ARRAY)
+    wall = ShoeboxRoom((6.0, 5.0, 3.0)).planes[0]  # x = 0
+    image = body.source - 2.0 * (wall[:3] @ body.source + wall[3]) * wall[:3]
+    paths = np.column_stack([np.linalg.norm(body.microphones - body.source, axis=1),
+                             np.linalg.norm(body.microphones - image, axis=1)])
+    arrivals = [transducer_band(render_rirs(paths[:, :k] * FS / 343.0 + 40.0, 0.9 ** np.arange(k) / paths[:, :k], 16384,
+                                            Pulse.SINC), FS, (300.0, 8000.0)) for k in (1, 2)]
+    alone, rirs = arrivals
+    # the direct sound alone, equalized and less the ringing its window shows: what is left
+    # where the echo arrives
+    result = equalize(alone, measure_direct_sound(alone, DEFAULT_ARRAY, FS, 343.0, 441).delays_samples)
+    delays = measure_direct_sound(result.rirs, DEFAULT_ARRAY, FS, 343.0, 441).delays_samples
+    near_echo = [slice(int(d) + 164, int(d) + 185) for d in delays]
+    left = [np.abs(result.without_direct_ringing(delays, 8, whole=whole)) for whole in (True, False)]
+    kept, timed = (max(part[ch, at].max() for ch, at in enumerate(near_echo)) / result.rirs.max() for part in left)
+    assert kept > 0.008 and timed < 0.5 * kept
+    (heard,) = observe_walls(rirs, FS)
+    np.testing.assert_allclose(heard.delays, paths[:, 1] * FS / 343.0, atol=0.01)
+    assert heard.offset_m == pytest.approx(0.8, abs=5e-5)
+
+
+def test_a_chain_without_a_low_edge_keeps_its_low_band():
+    """A loudspeaker's first-order low-pass (4 kHz) passes the lowest frequencies, which are
+    then the echoes' own and do not ring past the direct sound's window: kept (taking them out
+    cost an exponential sweep through such a loudspeaker 80 -> 76 % of the walls heard in
+    `bench_real_rooms.py 30 1`). Through a 300-8000 Hz band-pass they are taken out."""
+    n = 4096
+    delays = DEFAULT_ARRAY.direct_distances_m * FS / 343.0 + 30.0
+    frequency = np.fft.rfftfreq(n, 1.0 / FS)
+    arrivals = render_rirs(delays[:, None], np.ones((4, 1)), n, Pulse.SINC)
+    low_passed = np.fft.irfft(np.fft.rfft(arrivals, axis=1) / (1.0 + 1j * frequency / 4000.0), n, axis=1)
+    band_passed = transducer_band(arrivals, FS, (300.0, 8000.0))
+    for heard, kept in ((low_passed, True), (band_passed, False)):
+        result = equalize(heard, measure_direct_sound(heard, DEFAULT_ARRAY, FS, 343.0, 300).delays_samples)
+        assert np.array_equal(result.rirs, result.whole) == kept
+        spectrum = np.abs(np.fft.rfft(result.direct, axis=1)).mean(axis=0)
+        low = spectrum[frequency < 150.0].mean() / spectrum.max()
+        assert (low > 0.5) if kept else (low < 0.05)
