@@ -64,6 +64,10 @@ class Equalized:
     whole, whole_direct : (M, N) arrays
         The same two with the band below RESOLVED_FREQUENCY kept (where the chain has no low
         edge, `rirs` and `direct` themselves).
+    pulse_spectrum : (K,) array
+        The equalized pulse's spectrum over the first K bins of an N-point transform (real:
+        the pulse is symmetric), 1 where the chain passed the target whole: its shape beyond
+        the model's support (`frontend.sidelobes`).
     """
 
     rirs: NDArray[np.float64]
@@ -71,6 +75,7 @@ class Equalized:
     direct: NDArray[np.float64]
     whole: NDArray[np.float64]
     whole_direct: NDArray[np.float64]
+    pulse_spectrum: NDArray[np.float64]
 
     def without_direct_ringing(self, delays: NDArray[np.float64], kept: int, whole: bool = False) -> NDArray[np.float64]:
         """The equalized RIRs (`whole`: with the band below RESOLVED_FREQUENCY) less the direct
@@ -109,16 +114,19 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> E
     amplitude = np.sqrt(power.max(axis=1, keepdims=True))
     delays = aligned_delays(direct[:, :passed], np.asarray(direct_delays, dtype=np.float64), n)[:, None]
     target = (amplitude / bandwidth) * _delay_spectrum(delays, passed, n)
-    gain = target * np.conj(direct[:, :passed]) / (power[:, :passed] + REGULARIZATION * power.max(axis=1, keepdims=True))
+    regularized = power[:, :passed] + REGULARIZATION * power.max(axis=1, keepdims=True)
+    gain = target * np.conj(direct[:, :passed]) / regularized
+    # what the division makes of the direct sound: the target, softened where the chain passes little
+    pulse = np.mean(power[:, :passed] / regularized, axis=0)
     # the bins above are zero: irfft pads them
     gain = gain.astype(np.complex64)
     both = np.concatenate([spectra[:, :passed] * gain, direct[:, :passed] * gain])
     if mean_power[0] >= PASSBAND_FRACTION * mean_power.max():  # no low edge: the window holds the chain's low band
         out = scipy.fft.irfft(both, n, axis=1).astype(np.float64)
-        return Equalized(out[:m], bandwidth, out[m:], out[:m], out[m:])
+        return Equalized(out[:m], bandwidth, out[m:], out[:m], out[m:], pulse)
     resolved = 0.5 - 0.5 * np.cos(np.pi * np.minimum(frequency[:passed] / RESOLVED_FREQUENCY, 1.0))
     out = scipy.fft.irfft(np.concatenate([both * resolved.astype(np.float32), both]), n, axis=1).astype(np.float64)
-    return Equalized(out[:m], bandwidth, out[m : 2 * m], out[2 * m : 3 * m], out[3 * m :])
+    return Equalized(out[:m], bandwidth, out[m : 2 * m], out[2 * m : 3 * m], out[3 * m :], pulse * resolved)
 
 
 def aligned_delays(spectra: NDArray[np.complex128], delays: NDArray[np.float64], n: int) -> NDArray[np.float64]:

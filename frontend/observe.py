@@ -29,6 +29,7 @@ from frontend.peaks import (DIFFUSE_FACTOR, SIDELOBE_SAMPLES, PeakMethod, find_p
 from frontend.pulse import (HALF_WIDTH, NEIGHBOUR_ERROR, fit_merged_pulses, neighbour_timing_error, pair_timing_error,
                             timing_information)
 from frontend.settings import FrontendMethod, FrontendSettings
+from frontend.sidelobes import Sidelobes
 from frontend.equalizer import equalize
 from frontend.sweep import Sweep, deconvolve_sweep
 from frontend.direct_sound import SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound
@@ -257,8 +258,10 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         h = equalized.without_direct_ringing(direct.delays_samples, SIDELOBE_SAMPLES)
         # the noise and the diffuse floor as the thresholds on them were set: over the whole band
         ringing, floored = equalized.whole, equalized.without_direct_ringing(direct.delays_samples, SIDELOBE_SAMPLES, whole=True)
+        pulse = Sidelobes.of_spectrum(equalized.pulse_spectrum, h.shape[1], direct.bandwidth)
     else:
         ringing = floored = h
+        pulse = Sidelobes(direct.bandwidth)
     latency = direct.latency_samples
     if settings.estimate_speed_of_sound:
         measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
@@ -284,7 +287,7 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
-        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises, floor_rirs=floored,
+        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises, floor_rirs=floored, pulse=pulse,
     )):
         assert peaks.fit_residuals is not None and peaks.local_floors is not None  # the pulse fit leaves both
         found_delays.append(peaks.delays_samples - latency)

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from frontend.errors import AcousticSlamError
 from frontend.pulse import (HALF_WIDTH, estimate_bandwidth, fit_isolated, fit_pulses, refit_with, refit_without, sinc_rows,
                             within_reach)
+from frontend.sidelobes import Sidelobes
 
 #: Detection threshold in robust standard deviations of the noise floor: with Gaussian noise
 #: the chance that one of 30 000 noise samples passes 6 sigma is about 3e-5.
@@ -48,9 +49,8 @@ RESIDUAL_ROUNDS = 2
 HIDDEN_SIGMAS = 4.0
 HIDDEN_FRACTION = 1e-4
 #: A pulse that rings (a band-limited chain's sinc) is fitted again this many times with its
-#: neighbours' sidelobes, to SIDELOBE_REACH samples, taken out.
+#: neighbours' sidelobes taken out (`frontend.sidelobes`).
 SIDELOBE_ROUNDS = 1
-SIDELOBE_REACH = 16
 #: Only the sidelobes of pulses above this many noise sigmas are taken out: a sinc's sidelobes
 #: (at most a fifth of the pulse for B = 0.5) then stand four sigmas out of the noise. Taking
 #: out the weaker pulses' too doubled the factor graph's wall error at 10 dB.
@@ -273,6 +273,7 @@ def find_peaks_per_channel(
     diffuse_sigmas: float | None = None,
     noises: list[float] | None = None,
     floor_rirs: NDArray[np.float64] | None = None,
+    pulse: Sidelobes | None = None,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
     Each row's noise sigma is `noises`, or measured on its end (`noise_floors`), and the local
@@ -285,9 +286,10 @@ def find_peaks_per_channel(
     rare, and one that is not matched in all four channels forms no group). Elsewhere it is
     `detection_sigmas` noise sigmas, unless `threshold` is given. With `sidelobe_refit`, where
     the pulse rings (see `rings`) each is fitted again with its strong neighbours' sidelobes
-    taken out. With `diffuse_sigmas`, where a pulse's local floor is the room's diffuse tail
-    (see `local_floor`), arrivals hidden beside it are looked for only if it stands that many
-    floors out (a reverberant tail is all bent pulses, and its weak ones are not heard).
+    taken out: `pulse`'s, the sinc's by default. With `diffuse_sigmas`, where a pulse's local
+    floor is the room's diffuse tail (see `local_floor`), arrivals hidden beside it are looked
+    for only if it stands that many floors out (a reverberant tail is all bent pulses, and its
+    weak ones are not heard).
     """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):
@@ -329,7 +331,7 @@ def find_peaks_per_channel(
         # pulse is fitted again with the strong pulses' sidelobes taken out
         noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
         strong = amplitude > SIDELOBE_SIGMAS * noise_of
-        signal = flat - _sidelobes(tau[strong], amplitude[strong], bandwidth, offsets, width)
+        signal = flat - (pulse or Sidelobes(bandwidth)).summed(tau[strong], amplitude[strong], offsets, width)
         tau, amplitude, cost = fit_pulses(signal, tau, bandwidth)
     noise_of = np.asarray(noises)[np.searchsorted(offsets, np.rint(tau), side="right") - 1]
     # (where the direct sound shows sidelobes, of a ringing pulse or of noise, the residual of
@@ -407,17 +409,6 @@ def rings(rirs: NDArray[np.float64], peaks: NDArray[np.int64], bandwidth: float)
     samples = rirs[np.arange(len(rirs))[:, None], peaks[:, None] + taps[None, :]]
     ringing = amplitude[:, None] * np.sinc(bandwidth * (peaks[:, None] + taps[None, :] - (tau - offsets)[:, None]))
     return bool(np.sum((samples - ringing) ** 2) < np.sum(samples**2))
-
-
-def _sidelobes(tau, amplitude, bandwidth, offsets, width):
-    """Every pulse's sinc beyond its model support (HALF_WIDTH < |k - round(tau)| <=
-    SIDELOBE_REACH), within its own row, summed into one flat array."""
-    taps = np.concatenate([np.arange(-SIDELOBE_REACH, -HALF_WIDTH), np.arange(HALF_WIDTH + 1, SIDELOBE_REACH + 1)])
-    row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
-    index = np.rint(tau).astype(np.int64)[:, None] + taps[None, :]
-    values = amplitude[:, None] * np.sinc(bandwidth * (index - tau[:, None]))
-    inside = (index >= offsets[row][:, None]) & (index < offsets[row][:, None] + width)
-    return np.bincount(index[inside], weights=values[inside], minlength=offsets.size * width)
 
 
 def _without_weak(flat, tau, amplitude, cost, lowest, offsets, bandwidth):
