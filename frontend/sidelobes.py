@@ -80,4 +80,4 @@ class Sidelobes:
         index = np.rint(tau).astype(np.int64)[:, None] + taps[None, :]
         values = amplitude[:, None] * self.at(index - tau[:, None])
         inside = (index >= offsets[row][:, None]) & (index < offsets[row][:, None] + width)
-        return np.bincount(index[inside], weights=values[inside], minlength=offsets.size * width)
+        return np.bincount(index[inside], weights=values[inside], minlength=offsets.size * width).astype(np.float64, copy=False)
