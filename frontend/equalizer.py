@@ -61,9 +61,9 @@ class Equalized:
     direct : (M, N) array
         The direct sound alone (the samples the equalizer measured it on), equalized the same
         way: its pulse and its ringing over the whole response.
-    whole, whole_direct : (M, N) arrays
-        The same two with the band below RESOLVED_FREQUENCY kept (where the chain has no low
-        edge, `rirs` and `direct` themselves).
+    low_band : (M, N) array or None
+        Where the chain has a low edge, the band below RESOLVED_FREQUENCY that `rirs` leaves
+        out, of everything but the direct sound's window (None: nothing left out).
     pulse_spectrum : (K,) array
         The equalized pulse's spectrum over the first K bins of an N-point transform (real:
         the pulse is symmetric), 1 where the chain passed the target whole: its shape beyond
@@ -73,19 +73,17 @@ class Equalized:
     rirs: NDArray[np.float64]
     bandwidth: float
     direct: NDArray[np.float64]
-    whole: NDArray[np.float64]
-    whole_direct: NDArray[np.float64]
+    low_band: NDArray[np.float64] | None
     pulse_spectrum: NDArray[np.float64]
 
-    def without_direct_ringing(self, delays: NDArray[np.float64], kept: int, whole: bool = False) -> NDArray[np.float64]:
-        """The equalized RIRs (`whole`: with the band below RESOLVED_FREQUENCY) less the direct
-        sound's ringing, except within `kept` samples of its arrival at each channel's `delays`
-        (samples), where the direct sound stays whole."""
-        ringing = (self.whole_direct if whole else self.direct).copy()
+    def without_direct_ringing(self, delays: NDArray[np.float64], kept: int) -> NDArray[np.float64]:
+        """The equalized RIRs less the direct sound's ringing, except within `kept` samples of
+        its arrival at each channel's `delays` (samples), where the direct sound stays whole."""
+        ringing = self.direct.copy()
         for channel, delay in enumerate(delays):
             centre = int(np.rint(delay))
             ringing[channel, max(centre - kept, 0) : centre + kept + 1] = 0.0
-        return (self.whole if whole else self.rirs) - ringing
+        return self.rirs - ringing
 
 
 def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> Equalized:
@@ -120,13 +118,19 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> E
     pulse = np.mean(power[:, :passed] / regularized, axis=0)
     # the bins above are zero: irfft pads them
     gain = gain.astype(np.complex64)
-    both = np.concatenate([spectra[:, :passed] * gain, direct[:, :passed] * gain])
+    heard, alone = spectra[:, :passed] * gain, direct[:, :passed] * gain
     if mean_power[0] >= PASSBAND_FRACTION * mean_power.max():  # no low edge: the window holds the chain's low band
-        out = scipy.fft.irfft(both, n, axis=1).astype(np.float64)
-        return Equalized(out[:m], bandwidth, out[m:], out[:m], out[m:], pulse)
+        out = scipy.fft.irfft(np.concatenate([heard, alone]), n, axis=1).astype(np.float64)
+        return Equalized(out[:m], bandwidth, out[m:], None, pulse)
     resolved = 0.5 - 0.5 * np.cos(np.pi * np.minimum(frequency[:passed] / RESOLVED_FREQUENCY, 1.0))
-    out = scipy.fft.irfft(np.concatenate([both * resolved.astype(np.float32), both]), n, axis=1).astype(np.float64)
-    return Equalized(out[:m], bandwidth, out[m : 2 * m], out[2 * m : 3 * m], out[3 * m :], pulse * resolved)
+    low = np.flatnonzero(resolved < 1.0)[-1] + 1  # the low band's bins
+    heard[:, :low] *= resolved[:low]
+    alone[:, :low] *= resolved[:low]
+    out = scipy.fft.irfft(np.concatenate([heard, alone]), n, axis=1).astype(np.float64)
+    # the low band, but the direct sound's window's: its own bins, a short transform's worth
+    left = (spectra[:, :low] - direct[:, :low]) * gain[:, :low] * (1.0 - resolved[:low])
+    low_band = scipy.fft.irfft(left, n, axis=1).astype(np.float64)
+    return Equalized(out[:m], bandwidth, out[m:], low_band, pulse * resolved)
 
 
 def aligned_delays(spectra: NDArray[np.complex128], delays: NDArray[np.float64], n: int) -> NDArray[np.float64]:

@@ -256,8 +256,9 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
         # the direct sound's ringing lies on every echo after it: out, but for the direct sound
         # itself, which the tests of its shape below still look at
         h = equalized.without_direct_ringing(direct.delays_samples, SIDELOBE_SAMPLES)
-        # the noise and the diffuse floor as the thresholds on them were set: over the whole band
-        ringing, floored = equalized.whole, equalized.without_direct_ringing(direct.delays_samples, SIDELOBE_SAMPLES, whole=True)
+        ringing = equalized.rirs
+        # the diffuse floor as the thresholds on it were set: with the band the echoes are timed without
+        floored = h if equalized.low_band is None else h + equalized.low_band
         pulse = Sidelobes.of_spectrum(equalized.pulse_spectrum, h.shape[1], direct.bandwidth)
     else:
         ringing = floored = h

@@ -18,6 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
+from numba import njit
 from numpy.typing import NDArray
 
 from frontend.pulse import HALF_WIDTH
@@ -29,9 +31,11 @@ SINC_REACH = 16
 #: 0.069 deg against 16 samples, on 390 saved hybrid poses).
 TABULATED_REACH = 64
 #: The table holds the pulse at 1/TABLE_STEPS of a sample, over a period of TABLE_PERIOD
-#: samples (its tail beyond half of it, a few ten-thousandths of its height, folds back).
+#: samples (its tail beyond half of it, a few ten-thousandths of its height, folds back; the
+#: band's edge is then known to 1 / 1024 cycle a sample, which puts the sidelobes of a sharp-edged
+#: band 0.2 % of the pulse's height off).
 TABLE_STEPS = 16
-TABLE_PERIOD = 2048
+TABLE_PERIOD = 1024
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,10 +62,15 @@ class Sidelobes:
         real `spectrum` (zero above it), tabulated: the spectrum taken at the table's bins, one
         every n / TABLE_PERIOD of them (interpolated where n is not a multiple of TABLE_PERIOD)."""
         size = TABLE_PERIOD * TABLE_STEPS
-        frequency = np.arange(size // 2 + 1) / TABLE_PERIOD  # cycles per sample
-        top = (spectrum.size - 1) / n
-        fine = np.where(frequency <= top, np.interp(frequency, np.arange(spectrum.size) / n, spectrum), 0.0)
-        pulse = np.roll(np.fft.irfft(fine, size), size // 2)
+        fine = np.zeros(size // 2 + 1)
+        if n % TABLE_PERIOD == 0:  # the table's bins are among the spectrum's
+            coarse = spectrum[:: n // TABLE_PERIOD]
+            fine[: coarse.size] = coarse
+        else:
+            frequency = np.arange(fine.size) / TABLE_PERIOD  # cycles per sample
+            inside = frequency <= (spectrum.size - 1) / n
+            fine[inside] = np.interp(frequency[inside], np.arange(spectrum.size) / n, spectrum)
+        pulse = np.roll(scipy.fft.irfft(fine, size), size // 2)
         return cls(float(bandwidth), TABULATED_REACH, pulse / pulse[size // 2])
 
     def at(self, offsets: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -75,9 +84,36 @@ class Sidelobes:
                width: int) -> NDArray[np.float64]:
         """Every pulse's sidelobes (HALF_WIDTH < |k - round(tau)| <= reach) within its own row
         of a flat array of rows `width` long starting at `offsets`, summed into one flat array."""
-        taps = np.concatenate([np.arange(-self.reach, -HALF_WIDTH), np.arange(HALF_WIDTH + 1, self.reach + 1)])
-        row = np.searchsorted(offsets, np.rint(tau), side="right") - 1
-        index = np.rint(tau).astype(np.int64)[:, None] + taps[None, :]
-        values = amplitude[:, None] * self.at(index - tau[:, None])
-        inside = (index >= offsets[row][:, None]) & (index < offsets[row][:, None] + width)
-        return np.bincount(index[inside], weights=values[inside], minlength=offsets.size * width).astype(np.float64, copy=False)
+        out = np.zeros(offsets.size * width)
+        table = np.zeros(0) if self.table is None else self.table
+        _add_sidelobes(np.asarray(tau, dtype=np.float64), np.asarray(amplitude, dtype=np.float64),
+                       np.asarray(offsets, dtype=np.int64), int(width), int(self.reach), float(self.bandwidth), table, out)
+        return out
+
+
+@njit(cache=True)
+def _add_sidelobes(tau, amplitude, offsets, width, reach, bandwidth, table, out):
+    """`Sidelobes.summed` into `out`: the sinc's, or `table`'s (linear between its steps) where
+    it is not empty."""
+    half = table.size // 2
+    for p in range(tau.size):
+        centre = int(np.rint(tau[p]))
+        row = np.searchsorted(offsets, centre, side="right") - 1
+        low, high = offsets[row], offsets[row] + width
+        for tap in range(-reach, reach + 1):
+            if abs(tap) <= HALF_WIDTH:
+                continue
+            k = centre + tap
+            if k < low or k >= high:
+                continue
+            x = k - tau[p]
+            if table.size == 0:
+                value = np.sin(np.pi * bandwidth * x) / (np.pi * bandwidth * x)
+            else:
+                position = x * TABLE_STEPS + half
+                i = int(np.floor(position))
+                if i < 0 or i + 1 >= table.size:
+                    continue
+                w = position - i
+                value = (1.0 - w) * table[i] + w * table[i + 1]
+            out[k] += amplitude[p] * value

@@ -16,14 +16,14 @@ N = 8192
 
 def test_a_flat_band_tabulates_as_the_sinc():
     """A spectrum flat over bins 0 .. B n / 2 is the sinc of bandwidth B, to the table's
-    resolution (its spectrum taken every fourth bin: the band's edge known to 1 / 2048 cycle a
+    resolution (its spectrum taken every eighth bin: the band's edge known to 1 / 1024 cycle a
     sample)."""
     bandwidth = 0.5
     flat = np.ones(int(bandwidth * N / 2))
     offsets = np.linspace(-TABULATED_REACH, TABULATED_REACH, 1001)
     tabulated = Sidelobes.of_spectrum(flat, N, bandwidth)
     assert tabulated.reach == TABULATED_REACH and Sidelobes(bandwidth).reach == SINC_REACH
-    np.testing.assert_allclose(tabulated.at(offsets), np.sinc(bandwidth * offsets), atol=1.5e-3)
+    np.testing.assert_allclose(tabulated.at(offsets), np.sinc(bandwidth * offsets), atol=2.5e-3)
 
 
 def _equalized_direct_sound():

@@ -138,7 +138,8 @@ def test_the_chains_slow_ringing_is_left_out_of_the_echoes_timing():
     result = equalize(alone, measure_direct_sound(alone, DEFAULT_ARRAY, FS, 343.0, 441).delays_samples)
     delays = measure_direct_sound(result.rirs, DEFAULT_ARRAY, FS, 343.0, 441).delays_samples
     near_echo = [slice(int(d) + 164, int(d) + 185) for d in delays]
-    left = [np.abs(result.without_direct_ringing(delays, 8, whole=whole)) for whole in (True, False)]
+    timed = result.without_direct_ringing(delays, 8)
+    left = [np.abs(timed + result.low_band), np.abs(timed)]
     kept, timed = (max(part[ch, at].max() for ch, at in enumerate(near_echo)) / result.rirs.max() for part in left)
     assert kept > 0.008 and timed < 0.5 * kept
     (heard,) = observe_walls(rirs, FS)
@@ -159,7 +160,7 @@ def test_a_chain_without_a_low_edge_keeps_its_low_band():
     band_passed = transducer_band(arrivals, FS, (300.0, 8000.0))
     for heard, kept in ((low_passed, True), (band_passed, False)):
         result = equalize(heard, measure_direct_sound(heard, DEFAULT_ARRAY, FS, 343.0, 300).delays_samples)
-        assert np.array_equal(result.rirs, result.whole) == kept
+        assert (result.low_band is None) == kept
         spectrum = np.abs(np.fft.rfft(result.direct, axis=1)).mean(axis=0)
         low = spectrum[frequency < 150.0].mean() / spectrum.max()
         assert (low > 0.5) if kept else (low < 0.05)
