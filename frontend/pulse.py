@@ -253,6 +253,20 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
     return energy, share, moved
 
 
+#: A held fit whose delay ends this near the half sample it is held within wanted to leave
+#: its support: it is no least-squares fit there, whatever its residual.
+EDGE_SAMPLES = 1e-3
+
+
+@njit(cache=True)
+def _held_at_edge(t, centres):
+    """Whether a fit held within half a sample of its `centres` left a delay at that edge."""
+    for i in range(t.size):
+        if abs(t[i] - centres[i]) >= 0.5 - EDGE_SAMPLES:
+            return True
+    return False
+
+
 @njit(cache=True)
 def _fit_cluster(rir, t, a, bandwidth):
     """Joint fit of a cluster of pulses whose supports overlap, from their separate fits
@@ -273,7 +287,7 @@ def _fit_cluster(rir, t, a, bandwidth):
     if moved:  # else the held fit is this one
         held_t, held_a = start_t.copy(), start_a.copy()
         held_energy, held_share, _ = _joint_fit(rir, held_t, held_a, held_centres, bandwidth, first, size, True)
-        if held_energy < energy:
+        if held_energy < energy and not _held_at_edge(held_t, held_centres):
             energy, share, centres = held_energy, held_share, held_centres
             t[:], a[:] = held_t, held_a
     for i in range(m):
@@ -285,7 +299,7 @@ def _fit_cluster(rir, t, a, bandwidth):
         trial_t[i] = min(max(start_t[i], other[i] - 0.5), other[i] + 0.5)
         trial_a[i] = start_a[i]
         trial_energy, trial_share, _ = _joint_fit(rir, trial_t, trial_a, other, bandwidth, first, size, True)
-        if trial_energy < energy:
+        if trial_energy < energy and not _held_at_edge(trial_t, other):
             energy, share, centres = trial_energy, trial_share, other
             t[:], a[:] = trial_t, trial_a
     return share

@@ -75,3 +75,28 @@ def test_an_equal_neighbour_beyond_the_sincs_reach_is_taken_out():
         # against the truth, the chain's delay taken out as the direct sound shows it
         errors[name] = np.max(np.abs(np.array(found) - echoes - (direct.delays_samples - direct_delays)[:, None]))
     assert errors["sinc"] > 0.01 and errors["tabulated"] < 0.5 * errors["sinc"]
+
+
+def test_two_echoes_three_samples_apart_are_not_held_at_a_supports_edge():
+    """Two equally strong echoes 3.3 samples apart through the equalized 300-8000 Hz chain, no
+    noise, at ten fractions: a fit held on the supports the pulses' separate fits chose left a
+    delay at the half sample it was held within (0.1 to 0.2 samples off, as its residual was
+    the least; RMS 0.057 samples, largest 0.21); such a fit is no least-squares fit there and is
+    not taken (RMS 0.017; the largest, 0.085, another local minimum of the truncated model)."""
+    direct_delays = DEFAULT_ARRAY.direct_distances_m * FS / 343.0 + 40.3
+    errors = []
+    for fraction in np.linspace(0.0, 0.9, 10):
+        echoes = np.array([[600.0 + fraction + 3 * ch, 603.3 + fraction + 3 * ch] for ch in range(4)])
+        gains = np.column_stack([np.ones(4), np.full((4, 2), 0.05)])
+        rirs = transducer_band(render_rirs(np.column_stack([direct_delays, echoes]), gains, N, Pulse.SINC), FS,
+                               (300.0, 8000.0))
+        result = equalize(rirs, measure_direct_sound(rirs, DEFAULT_ARRAY, FS, 343.0, 300).delays_samples)
+        direct = measure_direct_sound(result.rirs, DEFAULT_ARRAY, FS, 343.0, 300)
+        h = result.without_direct_ringing(direct.delays_samples, 8)
+        peaks = find_peaks_per_channel(h, PeakMethod.DEFAULT, start=500, end=800, bandwidth=direct.bandwidth,
+                                       threshold=0.01 * result.rirs.max(),
+                                       pulse=Sidelobes.of_spectrum(result.pulse_spectrum, N, direct.bandwidth))
+        for ch, p in enumerate(peaks):
+            for echo in echoes[ch] + direct.delays_samples[ch] - direct_delays[ch]:
+                errors.append(np.min(np.abs(p.delays_samples - echo)))
+    assert np.sqrt(np.mean(np.square(errors))) < 0.03 and max(errors) < 0.15
