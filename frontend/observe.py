@@ -288,7 +288,8 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     for channel, peaks in enumerate(find_peaks_per_channel(
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
-        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises, floor_rirs=floored, pulse=pulse,
+        sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises,
+        floor_rirs=floored, pulse=pulse,
     )):
         assert peaks.fit_residuals is not None and peaks.local_floors is not None  # the pulse fit leaves both
         found_delays.append(peaks.delays_samples - latency)
