@@ -16,15 +16,15 @@ ringing can be taken out (`Equalized.without_direct_ringing`).
 The direct sound is measured on a window of BEFORE_SAMPLES + AFTER_SAMPLES samples, which cannot
 tell the chain below one cycle over that window (689 Hz at 44.1 kHz). Where the chain has a low
 edge (a band-pass: the window's spectrum at 0 Hz below PASSBAND_FRACTION of its peak power),
-that edge rings for milliseconds, past the window: there the division
-restores what the window holds, not the chain, and the chain's slow ringing is left on every
-later arrival, the direct sound's far the strongest. Through such a chain the echoes are timed
-without that band (`Equalized.rirs`, the target tapered to zero below it: the band carries a
-less than a thousandth of the pulse's timing information); the response with it (`Equalized.whole`)
-is the one the noise and the diffuse floor are measured on, as the thresholds on them were set.
-A chain that passes the lowest frequencies (a loudspeaker's low-pass alone) keeps them: there
-they are the echoes' own, and taking them out costs walls (an exponential sweep through such a
-loudspeaker heard 80 % of them, and 76 % without that band).
+that edge rings for milliseconds, past the window: there the division restores what the window
+holds, not the chain, and the chain's slow ringing is left on every later arrival, the direct
+sound's far the strongest. Through such a chain the echoes are timed without that band
+(`Equalized.rirs`, the target tapered to zero below it: the band carries less than a
+thousandth of the pulse's timing information); the diffuse floor is measured with it added
+back (`Equalized.low_band`), as the threshold on that floor was set. A chain that passes the
+lowest frequencies (a loudspeaker's low-pass alone) keeps them: there they are the echoes' own,
+and taking them out costs walls (an exponential sweep through such a loudspeaker heard 80 % of
+them, and 76 % without that band).
 """
 
 from __future__ import annotations
@@ -127,7 +127,7 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> E
     heard[:, :low] *= resolved[:low]
     alone[:, :low] *= resolved[:low]
     out = scipy.fft.irfft(np.concatenate([heard, alone]), n, axis=1).astype(np.float64)
-    # the low band, but the direct sound's window's: its own bins, a short transform's worth
+    # the low band, but the direct sound's window's (its bins alone: the rest is zero)
     left = (spectra[:, :low] - direct[:, :low]) * gain[:, :low] * (1.0 - resolved[:low])
     low_band = scipy.fft.irfft(left, n, axis=1).astype(np.float64)
     return Equalized(out[:m], bandwidth, out[m:], low_band, pulse * resolved)
