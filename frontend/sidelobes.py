@@ -74,28 +74,51 @@ class Sidelobes:
         return cls(float(bandwidth), TABULATED_REACH, pulse / pulse[size // 2])
 
     def at(self, offsets: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The pulse at `offsets` (samples from its centre)."""
-        if self.table is None:
-            return np.sinc(self.bandwidth * offsets)
-        grid = offsets * TABLE_STEPS + self.table.size // 2
-        return np.interp(grid, np.arange(self.table.size), self.table)
+        """The pulse at `offsets` (samples from its centre), as `summed` takes it."""
+        x = np.asarray(offsets, dtype=np.float64)
+        return _pulse_at_all(x.reshape(-1), float(self.bandwidth), self._table()).reshape(x.shape)
+
+    def _table(self) -> NDArray[np.float64]:
+        return np.zeros(0) if self.table is None else self.table
 
     def summed(self, tau: NDArray[np.float64], amplitude: NDArray[np.float64], offsets: NDArray[np.int64],
                width: int) -> NDArray[np.float64]:
         """Every pulse's sidelobes (HALF_WIDTH < |k - round(tau)| <= reach) within its own row
         of a flat array of rows `width` long starting at `offsets`, summed into one flat array."""
         out = np.zeros(offsets.size * width)
-        table = np.zeros(0) if self.table is None else self.table
         _add_sidelobes(np.asarray(tau, dtype=np.float64), np.asarray(amplitude, dtype=np.float64),
-                       np.asarray(offsets, dtype=np.int64), int(width), int(self.reach), float(self.bandwidth), table, out)
+                       np.asarray(offsets, dtype=np.int64), int(width), int(self.reach), float(self.bandwidth),
+                       self._table(), out)
         return out
 
 
 @njit(cache=True)
+def _pulse_at(x, bandwidth, table):
+    """The pulse at offset x: the sinc's where `table` is empty, else the table's, linear
+    between its steps (0 off its ends)."""
+    if table.size == 0:
+        if x == 0.0:
+            return 1.0
+        return np.sin(np.pi * bandwidth * x) / (np.pi * bandwidth * x)
+    position = x * TABLE_STEPS + table.size // 2
+    i = int(np.floor(position))
+    if i < 0 or i + 1 >= table.size:
+        return 0.0
+    w = position - i
+    return (1.0 - w) * table[i] + w * table[i + 1]
+
+
+@njit(cache=True)
+def _pulse_at_all(x, bandwidth, table):
+    out = np.empty(x.size)
+    for j in range(x.size):
+        out[j] = _pulse_at(x[j], bandwidth, table)
+    return out
+
+
+@njit(cache=True)
 def _add_sidelobes(tau, amplitude, offsets, width, reach, bandwidth, table, out):
-    """`Sidelobes.summed` into `out`: the sinc's, or `table`'s (linear between its steps) where
-    it is not empty."""
-    half = table.size // 2
+    """`Sidelobes.summed` into `out`, each pulse as `_pulse_at` takes it."""
     for p in range(tau.size):
         centre = int(np.rint(tau[p]))
         row = np.searchsorted(offsets, centre, side="right") - 1
@@ -106,14 +129,4 @@ def _add_sidelobes(tau, amplitude, offsets, width, reach, bandwidth, table, out)
             k = centre + tap
             if k < low or k >= high:
                 continue
-            x = k - tau[p]
-            if table.size == 0:
-                value = np.sin(np.pi * bandwidth * x) / (np.pi * bandwidth * x)
-            else:
-                position = x * TABLE_STEPS + half
-                i = int(np.floor(position))
-                if i < 0 or i + 1 >= table.size:
-                    continue
-                w = position - i
-                value = (1.0 - w) * table[i] + w * table[i + 1]
-            out[k] += amplitude[p] * value
+            out[k] += amplitude[p] * _pulse_at(k - tau[p], bandwidth, table)
