@@ -130,9 +130,23 @@ def _fit_isolated_kernel(rir, initial_tau, bandwidth):
         if abs(initial_tau[p] - centre) > AMBIGUOUS_FRACTION:
             other = centre + (1 if initial_tau[p] > centre else -1)
             t, a, c = _fit_one(rir, initial_tau[p], other, bandwidth[p])
-            if c < cost[p]:
+            # a fit held at its support's edge is no least-squares fit there (see EDGE_SAMPLES):
+            # of the two, the one within its support, else the lesser residual
+            here, there = _at_edge(tau[p], centre), _at_edge(t, other)
+            if (c < cost[p] and here == there) or (here and not there):
                 tau[p], amplitude[p], cost[p] = t, a, c
     return tau, amplitude, cost
+
+
+#: A fit whose delay ends this near the half sample it is held within wanted to leave its
+#: support: it is no least-squares fit there, whatever its residual.
+EDGE_SAMPLES = 1e-3
+
+
+@njit(cache=True)
+def _at_edge(t, centre):
+    """Whether a delay `t` fitted within half a sample of `centre` ended at that edge."""
+    return abs(t - centre) >= 0.5 - EDGE_SAMPLES
 
 
 def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], bandwidth):
@@ -141,7 +155,11 @@ def fit_isolated(rir: NDArray[np.float64], initial_tau: NDArray[np.float64], ban
     A pulse is fitted on the 5 samples around round(tau). Where the start lies near a
     half-integer, the other support it could have is fitted too and the better kept: a
     truncated pulse leaves the sample just outside its support at zero, which tells them
-    apart. Every centre must lie at least HALF_WIDTH + 1 samples inside the RIR.
+    apart. A fit whose delay ended at its support's half-sample edge is the worse, whatever
+    its residual, unless both did (through an equalized chain the model's small misfit made
+    such a fit the lesser residual often enough to leave echoes up to 0.14 samples off, no
+    noise: tests/frontend/test_sidelobes.py). Every centre must lie at least HALF_WIDTH + 1
+    samples inside the RIR.
     """
     start = np.asarray(initial_tau, dtype=np.float64)
     # a copy: writable and contiguous whatever was given, so that one compiled kernel serves
@@ -253,16 +271,11 @@ def _joint_fit(rir, t, a, centres, bandwidth, first, size, pinned):
     return energy, share, moved
 
 
-#: A held fit whose delay ends this near the half sample it is held within wanted to leave
-#: its support: it is no least-squares fit there, whatever its residual.
-EDGE_SAMPLES = 1e-3
-
-
 @njit(cache=True)
 def _held_at_edge(t, centres):
     """Whether a fit held within half a sample of its `centres` left a delay at that edge."""
     for i in range(t.size):
-        if abs(t[i] - centres[i]) >= 0.5 - EDGE_SAMPLES:
+        if _at_edge(t[i], centres[i]):
             return True
     return False
 

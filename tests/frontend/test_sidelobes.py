@@ -100,3 +100,35 @@ def test_two_echoes_three_samples_apart_are_not_held_at_a_supports_edge():
             for echo in echoes[ch] + direct.delays_samples[ch] - direct_delays[ch]:
                 errors.append(np.min(np.abs(p.delays_samples - echo)))
     assert np.sqrt(np.mean(np.square(errors))) < 0.03 and max(errors) < 0.15
+
+
+def test_an_isolated_echo_is_not_taken_at_its_other_supports_edge():
+    """Random echoes through the equalized 300-8000 Hz chain, no noise (40 draws of eight a
+    channel, each more than 6 samples from the others): an echo starting near a half sample is
+    fitted on both supports it may have, and where the other's fit ended at its half-sample
+    edge with the lesser residual it was taken (RMS 0.0129 samples, 99th percentile 0.050,
+    largest 0.14). Such a fit is no least-squares fit there and is not taken (0.0108, 0.041,
+    0.105)."""
+    direct_delays = DEFAULT_ARRAY.direct_distances_m * FS / 343.0 + 40.3
+    rng = np.random.default_rng(1)
+    errors = []
+    for _ in range(40):
+        times = 300.0 + np.sort(rng.uniform(0.0, 400.0, (4, 8)), axis=1)
+        gains = rng.uniform(0.05, 0.3, (4, 8))
+        rirs = transducer_band(render_rirs(np.column_stack([direct_delays, times]), np.column_stack([np.ones(4), gains]), N,
+                                           Pulse.SINC), FS, (300.0, 8000.0))
+        result = equalize(rirs, measure_direct_sound(rirs, DEFAULT_ARRAY, FS, 343.0, 300).delays_samples)
+        direct = measure_direct_sound(result.rirs, DEFAULT_ARRAY, FS, 343.0, 300)
+        h = result.without_direct_ringing(direct.delays_samples, 8)
+        peaks = find_peaks_per_channel(h, PeakMethod.DEFAULT, start=250, end=800, bandwidth=direct.bandwidth, threshold=0.02,
+                                       pulse=Sidelobes.of_spectrum(result.pulse_spectrum, N, direct.bandwidth))
+        for ch, p in enumerate(peaks):
+            echoes = times[ch] + direct.delays_samples[ch] - direct_delays[ch]
+            for i, echo in enumerate(echoes):
+                if np.min(np.abs(np.delete(echoes, i) - echo)) < 6.0:
+                    continue  # on or beside another's support
+                error = np.min(np.abs(p.delays_samples - echo))
+                if error < 1.0:  # heard
+                    errors.append(error)
+    assert len(errors) > 900
+    assert np.sqrt(np.mean(np.square(errors))) < 0.012 and np.percentile(errors, 99) < 0.045
