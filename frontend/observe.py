@@ -20,7 +20,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
-from frontend.grouping import AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep
+from frontend.grouping import (AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, MERGED_AMPLITUDE_RATIO, THESIS_LIMIT_SAMPLES, group_consistent,
+                               group_lockstep)
 from frontend.images import explained_kernel, partner_kernel
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve_fastest
@@ -327,8 +328,9 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     normals, offsets = wall_bisector(virtual, array.source)
     jacobian = wall_point_jacobian(virtual, array.source)
     covariances = jacobian @ groups.located.covariances @ np.transpose(jacobian, (0, 2, 1))
-    strengths = np.median([np.abs(amplitudes[ch][groups.peak_index[:, ch]]) * groups.delays_samples[:, ch]
-                           for ch in range(h.shape[0])], axis=0)
+    channel_strengths = np.stack([np.abs(amplitudes[ch][groups.peak_index[:, ch]]) * groups.delays_samples[:, ch]
+                                  for ch in range(h.shape[0])], axis=1)
+    strengths = np.median(channel_strengths, axis=1)
     # every peak found, whether or not it stood out enough to be grouped: an echo off a wall
     # too faint to be heard on its own may still show that another echo came off it as well
     found = FoundPeaks(found_delays, found_strengths, array.microphones, samples_per_metre)
@@ -341,6 +343,14 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
                             for ch in range(h.shape[0])], axis=0)
     poorly_fixed = angle_sigmas_deg(normals, offsets, covariances) > settings.bent_angle_sigma_deg
     bent = (bent_channels >= 2) | ((bent_channels == 1) & poorly_fixed)
+    # a peak MERGED_AMPLITUDE_RATIO times as strong (amplitude x path) as the group's weakest
+    # holds another arrival, and its fit lies between the two. The grouping locates an echo with
+    # one such channel from the other three, and three are the floor and ceiling seen from half
+    # height, their echoes coinciding at the base microphones by symmetry; with two, unresolved,
+    # no three channels fix the source, and the wall is as uncertain as a bent one (on saved
+    # band-limited hybrid poses, such walls heard usable were 1.9 deg off median)
+    merged = (channel_strengths >= MERGED_AMPLITUDE_RATIO * channel_strengths.min(axis=1, keepdims=True)) & ~groups.resolved
+    bent |= np.sum(merged, axis=1) == 2
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
     order = np.argsort(offsets)
     return [

@@ -16,7 +16,9 @@ from frontend.settings import FrontendSettings
 from frontend.peaks import RELATIVE_FLOOR
 from frontend.mls import deconvolve
 from sim import Pose, ShoeboxRoom, record, room_response, transducers
-from sim.rir import render_rirs
+from sim.rir import Pulse, render_rirs
+from sim.engines import transducer_band
+from sim.image_sources import image_sources
 from sim.recording import fold_to_period
 
 from .conftest import FS, MLS15, C, images_in_robot_frame, match, measured_rirs, true_walls
@@ -633,3 +635,32 @@ def test_the_candidate_combinations_are_those_the_definition_gives(seed):
     found = _feasible_combinations(delays, counts.astype(np.int64), np.ascontiguousarray(spacing), MAX_CANDIDATES)
     assert len(expected) > 50
     assert sorted(map(tuple, found.tolist())) == sorted(expected)
+
+
+def test_an_echo_two_channels_hear_merged_with_another_is_not_trusted():
+    """Two drawn rooms and poses (`bench_real_rooms.py`'s seeds 2 and 3) where another echo,
+    nearly as strong, arrives within a pulse width of a wall's in two channels: image sources
+    to order 3 (reflection 0.894), 300-8000 Hz, little noise. Each of those two channels hears
+    one peak lifted above the others' strength, fitted between the two arrivals; no three
+    channels then fix the source, and the wall was heard usable 4.5 and 1.8 deg off. It is now
+    as uncertain as a bent one (first-order confidence 0.3); the other walls stay usable."""
+    cases = [((4.271, 8.167, 2.951), (1.128, 5.66, 1.456, -1.777), 1), ((9.45, 6.94, 3.921), (7.274, 4.676, 1.62, -1.547), 2)]
+    rng = np.random.default_rng(0)
+    for dims, start, wall in cases:
+        room, pose = ShoeboxRoom(np.array(dims), np.sqrt(0.8)), Pose(*start)
+        body = transducers(pose, DEFAULT_ARRAY)
+        images = image_sources(room, body.source, 3)
+        keep = images.orders <= 3
+        paths = images.distances_to(body.microphones)[:, keep]
+        rirs = transducer_band(render_rirs(paths * FS / C + 40.0, images.gains[keep][None, :] / paths, 8192, Pulse.SINC), FS,
+                               (300.0, 8000.0))
+        rirs = rirs + 1e-4 * rirs.max() * rng.normal(size=rirs.shape)
+        normals, offsets = room.planes[:, :3] @ pose.rotation, room.planes[:, :3] @ pose.position + room.planes[:, 3]
+        usable = []
+        for o in observe_walls(rirs, FS):
+            angles = np.degrees(np.arccos(np.clip(normals @ o.normal, -1.0, 1.0)))
+            w = int(np.argmin(angles))
+            if angles[w] < 5.0 and abs(o.offset_m - offsets[w]) < 0.1 and o.first_order_confidence >= 0.5:
+                usable.append((w, angles[w]))
+        assert not any(w == wall and angle > 1.0 for w, angle in usable)
+        assert len({w for w, angle in usable if angle < 0.5}) >= 3
