@@ -347,8 +347,9 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # holds another arrival, and its fit lies between the two. The grouping locates an echo with
     # one such channel from the other three, and three are the floor and ceiling seen from half
     # height, their echoes coinciding at the base microphones by symmetry; with two, unresolved,
-    # no three channels fix the source, and the wall is as uncertain as a bent one (on saved
-    # band-limited hybrid poses, such walls heard usable were 1.9 deg off median)
+    # no three channels fix the source, and the wall is as uncertain as a bent one (on 390 saved
+    # band-limited hybrid poses, 11 of 26 such usable observations matched no wall, and the rest
+    # were 1.6 deg off median)
     merged = (channel_strengths >= MERGED_AMPLITUDE_RATIO * channel_strengths.min(axis=1, keepdims=True)) & ~groups.resolved
     bent |= np.sum(merged, axis=1) == 2
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
