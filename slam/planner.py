@@ -5,8 +5,9 @@ It keeps the wall on its right at 1.5 m with a proportional gain Kp = 0.1, drive
 from the backend's current map (vertical planes only), steers along the followed wall's
 direction and turns by the angle to the next wall, so rooms that are not rectangles work
 too. A wall more than 3 m to the right is not followed: the robot keeps its heading until a
-wall ahead turns it. It never commands a move that would bring it within 0.5 m of a mapped
-wall; with no wall known it creeps forward, and when a move falls short (the odometry says
+wall ahead turns it. It keeps 0.5 m from every wall: it never commands a move that would bring
+it within 0.6 m of a mapped one (the extra 0.1 m is for the move's and the map's own errors);
+with no wall known it creeps forward, and when a move falls short (the odometry says
 so: a bump into something unmapped) it turns left on the spot.
 """
 
@@ -31,7 +32,11 @@ class PlannerSettings:
     gain: float = setting(0.1, "proportional gain Kp on the distance error", low=0.0)
     max_step_m: float = setting(0.3, "longest move per step (m)", above=0.0)
     turn_distance_m: float = setting(1.5, "turn left when the wall ahead is nearer than this (m)", above=0.0)
-    clearance_m: float = setting(0.5, "never command a move within this distance of a mapped wall (m)", low=0.0)
+    clearance_m: float = setting(0.5, "the least distance to keep from every wall (m)", low=0.0)
+    #: Kept beyond `clearance_m` from a mapped wall: a move overshoots by its odometry error
+    #: (0.3 m at 5 %: 1.5 cm a sigma) and the map and pose are a few millimetres off, so a move
+    #: commanded to the clearance itself ends within it as often as not.
+    margin_m: float = setting(0.1, "kept beyond the clearance from a mapped wall, for the move's and the map's errors (m)", low=0.0)
     creep_m: float = setting(0.1, "move per step while no wall is known (m)", above=0.0)
     #: A wall further to the right than this is not followed: the robot keeps its heading
     #: until a wall ahead turns it (thesis 3.3.1: "keep the robot moving in its current
@@ -178,16 +183,17 @@ def _travel_to_clearance(pose, view: _Walls, heading: float, settings: PlannerSe
         return np.zeros(0)
     direction = np.array([np.cos(heading), np.sin(heading)])
     closing = -(walls[:, :2] @ direction)  # metres nearer per metre driven
-    gap = walls[:, :3] @ pose[:3] + walls[:, 3] - settings.clearance_m
+    limit = settings.clearance_m + settings.margin_m
+    gap = walls[:, :3] @ pose[:3] + walls[:, 3] - limit
     travel = np.where(closing > 1e-9, np.maximum(gap, 0.0) / np.maximum(closing, 1e-9), np.inf)
     reached = pose[:2] + np.where(np.isfinite(travel), travel, 0.0)[:, None] * direction
     s = np.einsum("wj,wj->w", _along(walls), reached)
-    margin = settings.clearance_m + SEGMENT_MARGIN_M
-    passes_beside = (s < view.extent[:, 0] - margin) | (s > view.extent[:, 1] + margin)
+    beside = limit + SEGMENT_MARGIN_M
+    passes_beside = (s < view.extent[:, 0] - beside) | (s > view.extent[:, 1] + beside)
     return np.where(passes_beside, np.inf, travel)
 
 
 def _safe(pose, view: _Walls, forward: float, turn: float, settings: PlannerSettings) -> tuple[float, float]:
-    """Shorten `forward` so the robot stays `clearance_m` from every mapped wall."""
+    """Shorten `forward` so the robot stays `clearance_m + margin_m` from every mapped wall."""
     travel = _travel_to_clearance(pose, view, pose[3] + turn, settings)
     return float(min(forward, float(np.min(travel, initial=np.inf)))), float(turn)

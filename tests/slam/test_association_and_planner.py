@@ -330,17 +330,19 @@ def test_exploration_maps_the_six_planes_and_no_phantom():
 @pytest.mark.parametrize("seed", range(20))
 def test_planner_never_collides_nor_comes_within_half_a_metre(seed):
     """Random shoebox rooms (3 to 15 m sides), random start poses >= 1 m from the walls, 300
-    steps of the planner on the true walls (the map the backends converge to). Seed 19 used
-    to stall against the wall on its left."""
+    steps of the planner on a map whose walls are 2 cm further than they are, with 5 % / 5
+    deg/m odometry errors on every move. Seed 19 used to stall against the wall on its left;
+    it also drove to the planner's limit, and before the margin it came 0.479 m from a wall."""
     rng = np.random.default_rng(seed)
     room = ShoeboxRoom(rng.uniform(3.0, 15.0, 3))
     start = Pose(*rng.uniform(1.0, room.dimensions - 1.0), rng.uniform(-np.pi, np.pi))
     world = SimulatedWorld(room, start, DEFAULT_ARRAY, excitation=None, snr_db=None,
-                           odometry_noise=OdometryNoise(), rng=rng)
+                           odometry_noise=OdometryNoise(0.05, 5.0), rng=rng)
+    mapped = room.planes + [0.0, 0.0, 0.0, 0.02]
     for _ in range(300):
         pose = world.pose
-        world.move(*plan(np.array([pose.x, pose.y, pose.z, pose.heading]), room.planes))
-        assert min(world.pose.x, world.pose.y, *(room.dimensions[:2] - [world.pose.x, world.pose.y])) >= 0.5 - 1e-9
+        world.move(*plan(np.array([pose.x, pose.y, pose.z, pose.heading]), mapped))
+        assert min(world.pose.x, world.pose.y, *(room.dimensions[:2] - [world.pose.x, world.pose.y])) >= 0.5
     assert world.collisions == 0
     # and it goes round: never stuck against a wall, never turning on the spot
     assert perimeter_coverage(room, np.array([[p.x, p.y] for p in world.truth])) >= 0.95
