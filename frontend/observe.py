@@ -335,23 +335,21 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # too faint to be heard on its own may still show that another echo came off it as well
     found = FoundPeaks(found_delays, found_strengths, array.microphones, samples_per_metre)
     confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings, strengths, found, groups.located.covariances)
+    # A peak MERGED_AMPLITUDE_RATIO times as strong (amplitude x path) as the group's weakest
+    # holds another arrival, and its fit lies between the two: it is bent as well (on 390 saved
+    # band-limited hybrid poses, 17 of 81 such usable observations with one merged channel
+    # matched no wall, and 11 of 26 with two). Three are the floor and ceiling seen from half
+    # height, their echoes coinciding at the base microphones by symmetry: the fit lies on both.
+    merged = (channel_strengths >= MERGED_AMPLITUDE_RATIO * channel_strengths.min(axis=1, keepdims=True)) & ~groups.resolved
+    merged &= (np.sum(merged, axis=1) <= 2)[:, None]
     # an echo bent by an unresolved neighbour gives a less certain wall, unless one channel
     # alone was bent and the other three, which the grouping then located it from, fix the
     # wall's direction to within `bent_angle_sigma_deg` (a merged peak resolved into its two
     # echoes bends neither, unless which is which is unknown)
-    bent_channels = np.sum([(blended[ch][groups.peak_index[:, ch]] & ~groups.resolved[:, ch]) | groups.ambiguous[:, ch]
+    bent_channels = np.sum([(blended[ch][groups.peak_index[:, ch]] & ~groups.resolved[:, ch]) | groups.ambiguous[:, ch] | merged[:, ch]
                             for ch in range(h.shape[0])], axis=0)
     poorly_fixed = angle_sigmas_deg(normals, offsets, covariances) > settings.bent_angle_sigma_deg
     bent = (bent_channels >= 2) | ((bent_channels == 1) & poorly_fixed)
-    # a peak MERGED_AMPLITUDE_RATIO times as strong (amplitude x path) as the group's weakest
-    # holds another arrival, and its fit lies between the two. The grouping locates an echo with
-    # one such channel from the other three, and three are the floor and ceiling seen from half
-    # height, their echoes coinciding at the base microphones by symmetry; with two, unresolved,
-    # no three channels fix the source, and the wall is as uncertain as a bent one (on 390 saved
-    # band-limited hybrid poses, 11 of 26 such usable observations matched no wall, and the rest
-    # were 1.6 deg off median)
-    merged = (channel_strengths >= MERGED_AMPLITUDE_RATIO * channel_strengths.min(axis=1, keepdims=True)) & ~groups.resolved
-    bent |= np.sum(merged, axis=1) == 2
     confidence = np.where(bent, settings.blended_confidence * confidence, confidence)
     order = np.argsort(offsets)
     return [

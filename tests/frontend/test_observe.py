@@ -637,30 +637,56 @@ def test_the_candidate_combinations_are_those_the_definition_gives(seed):
     assert sorted(map(tuple, found.tolist())) == sorted(expected)
 
 
+def _usable_walls_through_the_band(dims, start, rng):
+    """The usable observations (first-order confidence >= 0.5) of a pose in a shoebox, image
+    sources to order 3 (reflection 0.894) through 300-8000 Hz with little noise: (wall, angle
+    off in degrees) each, wall -1 where it matches none."""
+    room, pose = ShoeboxRoom(np.array(dims), np.sqrt(0.8)), Pose(*start)
+    body = transducers(pose, DEFAULT_ARRAY)
+    images = image_sources(room, body.source, 3)
+    keep = images.orders <= 3
+    paths = images.distances_to(body.microphones)[:, keep]
+    rirs = transducer_band(render_rirs(paths * FS / C + 40.0, images.gains[keep][None, :] / paths, 8192, Pulse.SINC), FS,
+                           (300.0, 8000.0))
+    rirs = rirs + 1e-4 * rirs.max() * rng.normal(size=rirs.shape)
+    normals, offsets = room.planes[:, :3] @ pose.rotation, room.planes[:, :3] @ pose.position + room.planes[:, 3]
+    usable = []
+    for o in observe_walls(rirs, FS):
+        angles = np.degrees(np.arccos(np.clip(normals @ o.normal, -1.0, 1.0)))
+        w = int(np.argmin(angles))
+        if o.first_order_confidence >= 0.5:
+            usable.append((w if angles[w] < 5.0 and abs(o.offset_m - offsets[w]) < 0.1 else -1, angles[w]))
+    return usable
+
+
 def test_an_echo_two_channels_hear_merged_with_another_is_not_trusted():
     """Two drawn rooms and poses (`bench_real_rooms.py`'s seeds 2 and 3) where another echo,
-    nearly as strong, arrives within a pulse width of a wall's in two channels: image sources
-    to order 3 (reflection 0.894), 300-8000 Hz, little noise. Each of those two channels hears
-    one peak lifted above the others' strength, fitted between the two arrivals; no three
-    channels then fix the source, and the wall was heard usable 4.5 and 1.8 deg off. It is now
-    as uncertain as a bent one (first-order confidence 0.3); the other walls stay usable."""
+    nearly as strong, arrives within a pulse width of a wall's in two channels. Each of those
+    two channels hears one peak lifted above the others' strength, fitted between the two
+    arrivals; no three channels then fix the source, and the wall was heard usable 4.5 and 1.8
+    deg off. It is now as uncertain as a bent one (first-order confidence 0.3); the other walls
+    stay usable."""
     cases = [((4.271, 8.167, 2.951), (1.128, 5.66, 1.456, -1.777), 1), ((9.45, 6.94, 3.921), (7.274, 4.676, 1.62, -1.547), 2)]
     rng = np.random.default_rng(0)
     for dims, start, wall in cases:
-        room, pose = ShoeboxRoom(np.array(dims), np.sqrt(0.8)), Pose(*start)
-        body = transducers(pose, DEFAULT_ARRAY)
-        images = image_sources(room, body.source, 3)
-        keep = images.orders <= 3
-        paths = images.distances_to(body.microphones)[:, keep]
-        rirs = transducer_band(render_rirs(paths * FS / C + 40.0, images.gains[keep][None, :] / paths, 8192, Pulse.SINC), FS,
-                               (300.0, 8000.0))
-        rirs = rirs + 1e-4 * rirs.max() * rng.normal(size=rirs.shape)
-        normals, offsets = room.planes[:, :3] @ pose.rotation, room.planes[:, :3] @ pose.position + room.planes[:, 3]
-        usable = []
-        for o in observe_walls(rirs, FS):
-            angles = np.degrees(np.arccos(np.clip(normals @ o.normal, -1.0, 1.0)))
-            w = int(np.argmin(angles))
-            if angles[w] < 5.0 and abs(o.offset_m - offsets[w]) < 0.1 and o.first_order_confidence >= 0.5:
-                usable.append((w, angles[w]))
+        usable = _usable_walls_through_the_band(dims, start, rng)
         assert not any(w == wall and angle > 1.0 for w, angle in usable)
         assert len({w for w, angle in usable if angle < 0.5}) >= 3
+
+
+@pytest.mark.parametrize("dims, start", [
+    ((6.022, 6.004, 2.947), (1.956, 4.202, 1.069, -0.592)),
+    ((4.427, 7.08, 3.464), (1.477, 3.991, 1.853, -0.307)),
+    ((5.549, 5.735, 3.667), (3.589, 2.586, 1.336, -0.264)),
+    ((6.394, 5.448, 2.99), (1.761, 2.295, 1.623, 2.533)),
+])
+def test_an_echo_one_channel_hears_merged_is_trusted_only_where_the_other_three_fix_it(dims, start):
+    """Four of 60 poses drawn at random in random shoeboxes where one channel hears a wall's
+    echo merged with another arrival (its peak lifted above the others' strength, fitted
+    between the two). The grouping then locates the source from the other three channels,
+    which leave no check on each other: the wall was heard usable 2.4 and 2.9 deg off, or
+    matching no wall at all. A merged channel now counts as a bent one: the wall keeps its
+    confidence only where the other three fix its direction within `bent_angle_sigma_deg`."""
+    usable = _usable_walls_through_the_band(dims, start, np.random.default_rng(0))
+    assert all(w >= 0 and angle < 1.0 for w, angle in usable)
+    assert len({w for w, angle in usable if angle < 0.5}) >= 4
