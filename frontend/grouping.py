@@ -204,7 +204,7 @@ def group_consistent(
     # it (a wall, the floor and the ceiling all 1.5 m away, for instance).
     strength = amps * times
     ratio = strength / strength.min(axis=1, keepdims=True)
-    echoes = np.where(ratio >= MERGED_AMPLITUDE_RATIO, np.clip(np.rint(ratio), 2, MAX_MERGED), 1)
+    echoes = np.where(merged_peaks(strength), np.clip(np.rint(ratio), 2, MAX_MERGED), 1)
     single = np.log(strength / echoes)
     relative = np.zeros(single.shape)
     if amplitude_sigmas is not None:
@@ -261,6 +261,12 @@ def group_consistent(
     groups = _with_merged_pairs(groups, *feasible, log_strength, microphones, samples_per_metre, merged_check)
     return _with_shared_pairs(groups, *feasible[:3], log_strength, bent_peaks, microphones, samples_per_metre, merged_check,
                               chi2_gate)
+
+
+def merged_peaks(strengths: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which channels of each group (rows of amplitude x path, (G, M)) hear its echo merged
+    with another: a peak MERGED_AMPLITUDE_RATIO times as strong as the group's weakest or more."""
+    return strengths >= MERGED_AMPLITUDE_RATIO * strengths.min(axis=1, keepdims=True)
 
 
 @njit(cache=True)

@@ -20,8 +20,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from frontend.array import DEFAULT_ARRAY, ArrayGeometry
 from frontend.errors import AcousticSlamError
-from frontend.grouping import (AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, MERGED_AMPLITUDE_RATIO, THESIS_LIMIT_SAMPLES, group_consistent,
-                               group_lockstep)
+from frontend.grouping import (AMPLITUDE_SIGMAS, AMPLITUDE_SPREAD, THESIS_LIMIT_SAMPLES, group_consistent, group_lockstep,
+                               merged_peaks)
 from frontend.images import explained_kernel, partner_kernel
 from frontend.localization import locate_thesis
 from frontend.mls import deconvolve_fastest
@@ -335,12 +335,13 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     # too faint to be heard on its own may still show that another echo came off it as well
     found = FoundPeaks(found_delays, found_strengths, array.microphones, samples_per_metre)
     confidence = _first_order_confidence(normals, offsets, virtual, array.source, settings, strengths, found, groups.located.covariances)
-    # A peak MERGED_AMPLITUDE_RATIO times as strong (amplitude x path) as the group's weakest
-    # holds another arrival, and its fit lies between the two: it is bent as well (on 390 saved
-    # band-limited hybrid poses, 17 of 81 such usable observations with one merged channel
-    # matched no wall, and 11 of 26 with two). Three are the floor and ceiling seen from half
-    # height, their echoes coinciding at the base microphones by symmetry: the fit lies on both.
-    merged = (channel_strengths >= MERGED_AMPLITUDE_RATIO * channel_strengths.min(axis=1, keepdims=True)) & ~groups.resolved
+    # A peak `grouping.MERGED_AMPLITUDE_RATIO` times as strong (amplitude x path) as its
+    # group's weakest holds another arrival, and its fit lies between the two: it is bent as
+    # well (on 390 saved band-limited hybrid poses, 17 of 81 such usable observations with one
+    # merged channel matched no wall, and 11 of 26 with two). Three are the floor and ceiling
+    # seen from half height, their echoes coinciding at the base microphones by symmetry: the
+    # fit lies on both.
+    merged = merged_peaks(channel_strengths) & ~groups.resolved
     merged &= (np.sum(merged, axis=1) <= 2)[:, None]
     # an echo bent by an unresolved neighbour gives a less certain wall, unless one channel
     # alone was bent and the other three, which the grouping then located it from, fix the
