@@ -69,7 +69,10 @@ class Scenario:
     heading_deg: float = setting(0.0, "start heading from +x (degrees)", flag="--heading")
     steps: int = setting(1000, "moves (steps + 1 measurements; 0: one measurement where the robot starts)", low=0, flag="--steps")
     excitation: Excitation = setting(
-        Excitation.MLS, "played signal: 'mls' (a maximum length sequence) or 'ideal' (the true RIRs)", flag="--excitation"
+        Excitation.MLS,
+        "played signal: 'mls' (a maximum length sequence), 'sweep' (an exponential sine sweep as long as the MLS period, 50 Hz"
+        " to 20 kHz) or 'ideal' (the true RIRs)",
+        flag="--excitation"
     )
     mls_order: int = setting(15, "MLS order m: 2^m - 1 samples a period", low=3, high=18, flag="--mls-order")
     snr_db: float | None = setting(None, "recording SNR (dB); unset: noiseless", flag="--snr-db")
