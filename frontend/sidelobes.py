@@ -27,13 +27,9 @@ from frontend.pulse import HALF_WIDTH
 #: How far (samples) the sinc's sidelobes are taken out: beyond, the sinc misfits the pulses
 #: of real chains more than their sidelobes weigh (a longer reach timed walls worse).
 SINC_REACH = 16
-#: How far the tabulated pulse's are. A band-passed chain rings for hundreds of samples, and an
-#: echo ten times weaker than one 80 or 160 samples before it was bent by 0.036 and 0.016
-#: samples (RMS) with 64 samples taken out, 0.026 and 0.009 with 256 (a test). Walls with
-#: nothing but the room to blame (`benchmarks/bench_timing_bias.py`, seeds 0 to 6): median
-#: direction error 0.0254 -> 0.0216 deg on average; against 16 samples, 64 had cut it from 0.084
-#: to 0.069 deg on 390 saved hybrid poses.
-TABULATED_REACH = 256
+#: How far the tabulated pulse's are (through 300-8000 Hz: median wall direction error 0.084 ->
+#: 0.069 deg against 16 samples, on 390 saved hybrid poses).
+TABULATED_REACH = 64
 #: The table holds the pulse at 1/TABLE_STEPS of a sample, over a period of TABLE_PERIOD
 #: samples (its tail beyond half of it, a few ten-thousandths of its height, folds back; the
 #: band's edge is then known to 1 / 1024 cycle a sample, which puts the sidelobes of a sharp-edged

@@ -132,34 +132,3 @@ def test_an_isolated_echo_is_not_taken_at_its_other_supports_edge():
                     errors.append(error)
     assert len(errors) > 900
     assert np.sqrt(np.mean(np.square(errors))) < 0.012 and np.percentile(errors, 99) < 0.045
-
-
-def test_a_strong_echos_far_sidelobes_are_taken_off_a_weak_one():
-    """An echo ten times weaker than one 80 or 160 samples before it, through the equalized
-    300-8000 Hz chain, no noise (ten draws of their fractions each): with the strong one's
-    sidelobes taken out to 64 samples the weak one was timed 0.036 and 0.016 samples off (RMS),
-    the chain's ringing beyond them left on it; with the tabulated pulse's taken out to
-    TABULATED_REACH (256), 0.026 and 0.009."""
-    direct_delays = DEFAULT_ARRAY.direct_distances_m * FS / 343.0 + 40.3
-    rng = np.random.default_rng(3)
-    for gap in (80.0, 160.0):
-        errors: dict[int, list[float]] = {64: [], TABULATED_REACH: []}
-        for _ in range(10):
-            first = 600.0 + rng.uniform(0.0, 1.0, 4)
-            echoes = np.column_stack([first, first + gap + rng.uniform(0.0, 1.0, 4)])
-            gains = np.column_stack([np.ones(4), np.full((4, 1), 0.2), np.full((4, 1), 0.02)])
-            rirs = transducer_band(render_rirs(np.column_stack([direct_delays, echoes]), gains, N, Pulse.SINC), FS,
-                                   (300.0, 8000.0))
-            result = equalize(rirs, measure_direct_sound(rirs, DEFAULT_ARRAY, FS, 343.0, 300).delays_samples)
-            direct = measure_direct_sound(result.rirs, DEFAULT_ARRAY, FS, 343.0, 300)
-            h = result.without_direct_ringing(direct.delays_samples, 8)
-            tabulated = Sidelobes.of_spectrum(result.pulse_spectrum, N, direct.bandwidth)
-            for reach in errors:
-                peaks = find_peaks_per_channel(h, PeakMethod.DEFAULT, start=500, end=1000, bandwidth=direct.bandwidth,
-                                               threshold=0.2 * 0.02 * result.rirs.max(),
-                                               pulse=Sidelobes(tabulated.bandwidth, reach, tabulated.table))
-                for ch, p in enumerate(peaks):
-                    weak = echoes[ch, 1] + direct.delays_samples[ch] - direct_delays[ch]
-                    errors[reach].append(float(np.min(np.abs(p.delays_samples - weak))))
-        short, long = (float(np.sqrt(np.mean(np.square(errors[reach])))) for reach in (64, TABULATED_REACH))
-        assert long < 0.8 * short if gap < 100 else long < 0.65 * short
