@@ -8,8 +8,9 @@ without noise, each vertical wall's usable observation heard three ways:
 - `alone`: the direct sound and that wall's echo alone.
 
 What `alone` leaves is the pulse model's own error against the chain's pulse; what `full`
-adds is what the room's other arrivals, within a few pulse widths of the echo in some channel,
-put on its timing. Noise is not in it: these errors are the same at every listen from a pose,
+adds is what the room's other arrivals put on its timing (through 300-8000 Hz its median
+mostly from strong arrivals more than 8 samples away, its rare large errors from those within
+a few samples: docs/development.md, session 22). Noise is not in it: these errors are the same at every listen from a pose,
 so no number of listens averages them away. A band-limited exploration's map is turned about
 the start by the information-weighted mean of its start walls' errors (docs/development.md,
 session 22), which makes this the floor of its heading.
@@ -40,6 +41,7 @@ NOISE = 1e-4  # of the strongest sample: almost none, but a floor for the fronte
 
 
 def hear(images: ImageSources, microphones: np.ndarray, keep: np.ndarray, band: tuple[float, float] | None) -> list[WallObservation]:
+    """What the frontend hears of the `keep` arrivals alone, through the chain `band`."""
     paths = images.distances_to(microphones)[:, keep]
     rirs = render_rirs(paths * FS / C + DELAY_SAMPLES, images.gains[keep][None, :] / paths, 8192, Pulse.SINC)
     if band is not None:

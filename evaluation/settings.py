@@ -72,7 +72,7 @@ class Scenario:
         Excitation.MLS,
         "played signal: 'mls' (a maximum length sequence), 'sweep' (an exponential sine sweep as long as the MLS period, 50 Hz"
         " to 20 kHz) or 'ideal' (the true RIRs)",
-        flag="--excitation"
+        flag="--excitation",
     )
     mls_order: int = setting(15, "MLS order m: 2^m - 1 samples a period", low=3, high=18, flag="--mls-order")
     snr_db: float | None = setting(None, "recording SNR (dB); unset: noiseless", flag="--snr-db")
