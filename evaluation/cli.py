@@ -150,11 +150,20 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve_settings(args: argparse.Namespace, base: Any = None) -> Any:
     """The settings tree of a command: `base` (the defaults), then --config, then the flags."""
     from evaluation.settings import Settings, apply_overrides, load_settings
+    from sim.engines import Engine
 
     base = base or Settings()
     settings = load_settings(args.config, base) if args.config is not None else base
     given = {key: value for key, value in vars(args).items() if "." in key and value is not None}
-    return apply_overrides(settings, given)
+    if "scenario.reflection" in given:
+        if "scenario.absorption" in given:
+            raise AcousticSlamError("--reflection and --absorption both set every wall: give one of them")
+        given["scenario.absorption"] = None  # a --config file's absorption would shadow the flag
+    resolved = apply_overrides(settings, given)
+    if "scenario.scattering" in given and resolved.scenario.engine is not Engine.PYROOMACOUSTICS:
+        raise AcousticSlamError("--scattering needs --engine pyroomacoustics: the built-in engine scatters nothing "
+                                "(its late reverberation is --diffuse-tail)")
+    return resolved
 
 
 def _progress_bar(total: int, what: str) -> tuple[Any, Any]:

@@ -160,6 +160,7 @@ class Scenario:
         if self.pulse is not None:
             coerce_enum(self, "pulse", Pulse)
         check_bounds(self)
+        self._check_engine_options()
         if self.room_polygon is not None or self.height is not None:
             self._check_polygon()
             return
@@ -171,6 +172,18 @@ class Scenario:
                 f"{setting_name(self, 'start')} {_text(self.start)} lies outside the room {_text(self.room)}{hint}"
             )
 
+
+    def _check_engine_options(self) -> None:
+        """Refuse an option the chosen engine would silently leave out."""
+        if self.engine is Engine.BUILTIN and self.material is not None:
+            raise AcousticSlamError(f"{setting_name(self, 'material')} needs --engine pyroomacoustics: the built-in "
+                                    "engine's walls have one reflection coefficient")
+        if self.engine is Engine.PYROOMACOUSTICS and self.diffuse_tail:
+            raise AcousticSlamError(f"{setting_name(self, 'diffuse_tail')} is the built-in engine's: pyroomacoustics' "
+                                    "ray tracer draws the room's own tail")
+        if self.engine is Engine.PYROOMACOUSTICS and self.pulse is not None:
+            raise AcousticSlamError(f"{setting_name(self, 'pulse')} is the built-in engine's: pyroomacoustics draws "
+                                    "every arrival as its own windowed sinc")
 
     def _check_polygon(self) -> None:
         if self.room_polygon is None or self.height is None:

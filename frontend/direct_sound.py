@@ -67,7 +67,7 @@ def measure_direct_sound(rirs: NDArray[np.float64], array: ArrayGeometry, fs: fl
         if hi <= lo or channel[lo:hi].max() <= 0:
             raise AcousticSlamError(
                 f"no direct sound in channel {i + 1} near sample {centre:.1f}: is the array geometry, "
-                "the sample rate or the recording's start wrong?"
+                "the sample rate or the recording's start wrong, or is the recording all noise?"
             )
         peaks[i] = lo + int(np.argmax(channel[lo:hi]))
     bandwidth = estimate_bandwidth(rirs, peaks)

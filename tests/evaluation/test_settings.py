@@ -91,6 +91,29 @@ def test_flags_override_the_file_and_default_to_the_tree(tmp_path):
     assert resolve_settings(build_parser().parse_args(["explore"])) == Settings()
 
 
+@pytest.mark.parametrize("flags, words", [
+    (["--material", "wood_1.6cm"], "--material (scenario.material) needs --engine pyroomacoustics"),
+    (["--scattering", "0.5"], "--scattering needs --engine pyroomacoustics"),
+    (["--engine", "pyroomacoustics", "--diffuse-tail"], "--diffuse-tail (scenario.diffuse_tail) is the built-in engine's"),
+    (["--engine", "pyroomacoustics", "--pulse", "sinc"], "--pulse (scenario.pulse) is the built-in engine's"),
+    (["--reflection", "0.5", "--absorption", "0.3"], "--reflection and --absorption both"),
+])
+def test_an_option_the_engine_would_leave_out_is_refused_in_one_line(tmp_path, capsys, flags, words):
+    assert main(["explore", *flags, "--steps", "0", "--out", str(tmp_path / "never")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+    assert not (tmp_path / "never").exists()
+
+
+def test_a_reflection_flag_wins_over_the_files_absorption(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text("[scenario]\nabsorption = 0.5\n")
+    settings = resolve_settings(build_parser().parse_args(["explore", "--config", str(path), "--reflection", "0.7"]))
+    assert settings.scenario.absorption is None and settings.scenario.wall_reflection == 0.7
+    from_file = resolve_settings(build_parser().parse_args(["explore", "--config", str(path)]))
+    assert from_file.scenario.wall_reflection == pytest.approx(0.5**0.5)
+
+
 def test_every_flag_is_a_key_of_the_tree():
     parser = build_parser()
     explore = next(a for a in parser._actions if a.dest == "command").choices["explore"]
