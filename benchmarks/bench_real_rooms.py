@@ -104,7 +104,10 @@ WORLDS = {
     "built-in, sweep, loudspeaker 2 % distortion": World(BUILTIN_SINC, sweep=True, distortion=0.02),
     "built-in, MLS, loudspeaker 10 % distortion": World(BUILTIN_SINC, distortion=0.1),
     "built-in, sweep, loudspeaker 10 % distortion": World(BUILTIN_SINC, sweep=True, distortion=0.1),
+    "built-in, 349 m/s, c assumed": World(BUILTIN, speed_of_sound=349.0, frontend=FrontendSettings(estimate_speed_of_sound=False)),
     "built-in, 349 m/s, c measured": World(BUILTIN, speed_of_sound=349.0, frontend=FrontendSettings(estimate_speed_of_sound=True)),
+    "built-in, 349 m/s, microphones off by 0.3 mm": World(BUILTIN, speed_of_sound=349.0, microphone_error_m=3e-4),
+    "built-in, microphones off by 0.3 mm": World(BUILTIN, microphone_error_m=3e-4),
 }
 NEAR_M = 4.0
 

@@ -102,3 +102,15 @@ def estimate_speed_of_sound(direct_delays_samples: NDArray[np.float64], array: A
         c, latency = float(1.0 / slope), float(intercept * fs)
     residual = direct_delays_samples - (latency + distances * fs / c)
     return c, latency, float(np.sqrt(np.mean(residual**2)))
+
+
+def speed_of_sound_spread(residual_samples: float, array: ArrayGeometry, fs: float, c: float,
+                          with_latency: bool = False) -> tuple[float, int]:
+    """The relative standard error of `estimate_speed_of_sound`'s c (sigma_c / c) that delay
+    errors as large as its fit's RMS `residual_samples` leave on it (microphones off their
+    places, noise), and the fit's degrees of freedom left."""
+    distances = array.direct_distances_m
+    spread = float(np.sum((distances - distances.mean()) ** 2) if with_latency else np.sum(distances**2))
+    freedom = distances.size - (2 if with_latency else 1)
+    delay_sigma = residual_samples * np.sqrt(distances.size / max(freedom, 1)) / fs  # seconds, each delay
+    return float(delay_sigma * c / np.sqrt(spread)), freedom

@@ -1,7 +1,7 @@
 """`observe_walls`: four RIRs in, wall observations in the robot frame out.
 
-Default mode: direct sound located where the array geometry puts it (and optionally the speed
-of sound measured from it), echo peaks by the band-limited pulse fit, groups that one point
+Default mode: direct sound located where the array geometry puts it (and the speed of sound
+measured from it where it surely differs from the assumed one), echo peaks by the band-limited pulse fit, groups that one point
 source explains, exact 3-D virtual sources with covariance, exact bisector walls, floor and
 ceiling included, over every path length the SNR allows (up to `max_path_m`).
 
@@ -33,7 +33,8 @@ from frontend.settings import FrontendMethod, FrontendSettings
 from frontend.sidelobes import Sidelobes
 from frontend.equalizer import equalize
 from frontend.sweep import Sweep, deconvolve_sweep
-from frontend.direct_sound import SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound
+from frontend.direct_sound import (SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound,
+                                   speed_of_sound_spread)
 from frontend.walls import wall_bisector, wall_point_jacobian, wall_thesis
 
 #: How much of an RIR `observe_walls` needs at 44.1 kHz (186 ms): every path up to the default
@@ -125,7 +126,8 @@ def observe_walls(
     array : ArrayGeometry
         Where the microphones and the loudspeaker are (robot frame, m).
     c : float
-        Speed of sound (m/s); with `settings.estimate_speed_of_sound`, only the starting guess.
+        Speed of sound (m/s) assumed; the direct sound may measure it instead
+        (`settings.estimate_speed_of_sound`).
     method : "default" or "thesis", optional
         Overrides `settings.method`.
     settings : FrontendSettings, optional
@@ -264,11 +266,52 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     else:
         ringing = floored = h
         pulse = Sidelobes(direct.bandwidth)
-    latency = direct.latency_samples
+
+    def hear(speed: float, latency: float) -> list[WallObservation]:
+        return _walls_heard(h, ringing, floored, pulse, direct, fs, speed, latency, array, settings, expected_planes)
+
+    if settings.estimate_speed_of_sound is False:
+        return hear(c, direct.latency_samples)
+    measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
     if settings.estimate_speed_of_sound:
-        measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
-        if residual <= SPEED_FIT_TOLERANCE_SAMPLES:  # else the array is not where it is said to be: keep c
-            c, latency = measured_c, (fitted if max_latency > 0 else 0.0)
+        trusted = residual <= SPEED_FIT_TOLERANCE_SAMPLES  # else the array is not where it is said to be
+    else:  # only where the air is surely not as assumed: microphones off their places bend the fit too
+        spread, freedom = speed_of_sound_spread(residual, array, fs, c, with_latency=max_latency > 0)
+        significant = abs(measured_c / c - 1.0) > _student_quantile(freedom) * spread
+        trusted = significant and abs(measured_c / c - 1.0) > SPEED_CHECK_FRACTION
+    if trusted:
+        return hear(measured_c, fitted if max_latency > 0 else 0.0)
+    return hear(c, direct.latency_samples)
+
+
+#: By default the speed of sound the direct sound measures is taken where it differs from the
+#: assumed one more than its fit's residual can explain at this false rate (Student's t on
+#: the fit's degrees of freedom, two with the latency free: 31.6 standard errors). The four
+#: delays cannot tell the air from microphones off their places, which bend the fit too
+#: (0.3 mm by up to 0.5 %, 1 mm by 1.5 %), and its residual shows those only in part: at a
+#: false rate of 1 % (9.9 standard errors) two poses of 30 with microphones 1 mm off were
+#: taken, at 11 and 23, and their walls put 1 to 1.5 % too far.
+SPEED_FALSE_RATE = 0.001
+
+
+@functools.lru_cache
+def _student_quantile(freedom: int) -> float:
+    """Student's t two-sided quantile at SPEED_FALSE_RATE for `freedom` degrees of freedom."""
+    from scipy.stats import t
+
+    return float(t.ppf(1.0 - SPEED_FALSE_RATE / 2, freedom))
+
+
+#: ... and the measured speed is taken only where it differs from the assumed one by more than
+#: this fraction: a clean direct sound measures it to some 0.02 % (0.015 % high in
+#: pyroomacoustics' hybrid rooms, its fractional delays), and 0.1 % (0.6 deg C) puts a wall
+#: 3 m away 3 mm off.
+SPEED_CHECK_FRACTION = 1e-3
+
+
+def _walls_heard(h, ringing, floored, pulse, direct, fs, c, latency, array, settings: FrontendSettings, expected_planes):
+    """The echoes of the responses `h` (their direct sound `direct` measured, equalized where
+    it was) heard as walls, with the speed of sound `c` and the system latency `latency`."""
     samples_per_metre = fs / c
     start = direct.delays_samples.max() + settings.min_echo_path_m * samples_per_metre
     end = int(np.ceil(settings.max_path_m * samples_per_metre + latency)) + 3

@@ -105,9 +105,10 @@ class FrontendSettings:
         0.6, "echo paths shorter than this (m) are not searched: a wall within half of it would be inside the robot",
         low=0.0,
     )
-    estimate_speed_of_sound: bool = setting(
-        False, "measure the speed of sound from the direct sound instead of assuming the array's (default method): "
-        "only for an array calibrated to 0.1 mm, as microphones 1 mm off bend it by up to 1.5 %"
+    estimate_speed_of_sound: bool | None = setting(
+        None, "the speed of sound from the direct sound instead of the array's (default method): unset, where it "
+        "differs by more than 0.1 % and by more than its fit's residual explains (0.1 % false rate: microphones off "
+        "their places bend it too, 1 mm by up to 1.5 %); true, wherever the fit leaves 0.02 samples RMS; false, never"
     )
     equalize_misfit: float | None = setting(
         0.01, "equalize the transducer chain with its own direct sound when the pulse model misfits that "

@@ -339,10 +339,41 @@ def test_speed_of_sound_is_measured_from_the_direct_sound():
         near = {w: abs(e) for w, a, e in matches if a < 1.0 and abs(e) < 0.3}
         return len(near), max(near.values(), default=np.inf)
 
-    walls, worst = walls_and_worst_error()
+    walls, worst = walls_and_worst_error(settings=FrontendSettings(estimate_speed_of_sound=False))
     assert walls < 6 or worst > 0.02
-    walls, worst = walls_and_worst_error(settings=FrontendSettings(estimate_speed_of_sound=True))
-    assert walls == 6 and worst < 1e-3
+    for measured in (None, True):  # by default where the echoes agree better with it, as here
+        walls, worst = walls_and_worst_error(settings=FrontendSettings(estimate_speed_of_sound=measured))
+        assert walls == 6 and worst < 1e-3
+
+
+def test_microphones_off_their_places_do_not_bend_the_speed_of_sound_by_default():
+    """Microphones 0.3 mm off bend the direct sound's fit of c by up to 0.5 %, and every wall
+    with it; the air is as assumed. By default the measured c is taken only where it differs by
+    more than the fit's residual explains: the walls stay where the assumed c puts them, where
+    `estimate_speed_of_sound = True` (the fit within 0.02 samples) moves them."""
+    from frontend.direct_sound import SPEED_FIT_TOLERANCE_SAMPLES, estimate_speed_of_sound, measure_direct_sound
+    from frontend.observe import SPEED_CHECK_FRACTION, impulse_responses
+
+    rng = np.random.default_rng(3)
+    bent, errors = 0, {None: [], False: [], True: []}
+    for _ in range(6):
+        room = ShoeboxRoom(rng.uniform([4.0, 4.0, 2.5], [9.0, 8.0, 3.5]))
+        pose = Pose(*rng.uniform([1.2, 1.2, 0.8], room.dimensions - [1.2, 1.2, 0.8]), rng.uniform(-np.pi, np.pi))
+        body = transducers(pose)
+        microphones = body.microphones + rng.normal(0.0, 3e-4, (4, 3))
+        rirs = impulse_responses(record(room_response(room, body.source, microphones, fs=FS, c=C, n=2).rirs, MLS15), MLS15)
+        direct = measure_direct_sound(rirs, DEFAULT_ARRAY, FS, C, 441)
+        c, _, residual = estimate_speed_of_sound(direct.delays_samples, DEFAULT_ARRAY, FS, with_latency=True)
+        bent += residual <= SPEED_FIT_TOLERANCE_SAMPLES and abs(c / C - 1) > SPEED_CHECK_FRACTION
+        normals, offsets = true_walls(room, pose)
+        for measured in errors:
+            matches = [match(o, normals, offsets) for o in observe_walls(rirs, FS, settings=FrontendSettings(
+                estimate_speed_of_sound=measured)) if o.first_order_confidence >= 0.5]
+            errors[measured].extend(e for _, a, e in matches if a < 5.0 and abs(e) < 0.1)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    assert bent >= 2  # the poses this is about
+    assert rms[None] <= 1.05 * rms[False] and rms[None] < 0.5 * rms[True], rms
+    assert len(errors[None]) >= len(errors[False])
 
 
 def test_thesis_mode_finds_the_near_walls_within_centimetres():
