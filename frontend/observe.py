@@ -1,9 +1,10 @@
 """`observe_walls`: four RIRs in, wall observations in the robot frame out.
 
 Default mode: direct sound located where the array geometry puts it (and the speed of sound
-measured from it where it surely differs from the assumed one), echo peaks by the band-limited pulse fit, groups that one point
-source explains, exact 3-D virtual sources with covariance, exact bisector walls, floor and
-ceiling included, over every path length the SNR allows (up to `max_path_m`).
+measured from it where it surely differs from the assumed one), echo peaks by the band-limited
+pulse fit, groups that one point source explains, exact 3-D virtual sources with covariance,
+exact bisector walls, floor and ceiling included, over every path length the SNR allows (up to
+`max_path_m`).
 
 Thesis mode: peaks at the maximum sample, the lockstep grouping over 6 m of path, the closed
 form of eqs. 3.6-3.8, and the co-located wall d_r = d_v / 2 (appendix A.3).
@@ -266,22 +267,18 @@ def _observe_default(h, fs, c, array, settings: FrontendSettings, expected_plane
     else:
         ringing = floored = h
         pulse = Sidelobes(direct.bandwidth)
-
-    def hear(speed: float, latency: float) -> list[WallObservation]:
-        return _walls_heard(h, ringing, floored, pulse, direct, fs, speed, latency, array, settings, expected_planes)
-
-    if settings.estimate_speed_of_sound is False:
-        return hear(c, direct.latency_samples)
-    measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
-    if settings.estimate_speed_of_sound:
-        trusted = residual <= SPEED_FIT_TOLERANCE_SAMPLES  # else the array is not where it is said to be
-    else:  # only where the air is surely not as assumed: microphones off their places bend the fit too
-        spread, freedom = speed_of_sound_spread(residual, array, fs, c, with_latency=max_latency > 0)
-        significant = abs(measured_c / c - 1.0) > _student_quantile(freedom) * spread
-        trusted = significant and abs(measured_c / c - 1.0) > SPEED_CHECK_FRACTION
-    if trusted:
-        return hear(measured_c, fitted if max_latency > 0 else 0.0)
-    return hear(c, direct.latency_samples)
+    speed, latency = c, direct.latency_samples
+    if settings.estimate_speed_of_sound is not False:
+        measured_c, fitted, residual = estimate_speed_of_sound(direct.delays_samples, array, fs, with_latency=max_latency > 0)
+        if settings.estimate_speed_of_sound:
+            trusted = residual <= SPEED_FIT_TOLERANCE_SAMPLES  # else the array is not where it is said to be
+        else:  # only where the air is surely not as assumed: microphones off their places bend the fit too
+            spread, freedom = speed_of_sound_spread(residual, array, fs, c, with_latency=max_latency > 0)
+            off = abs(measured_c / c - 1.0)
+            trusted = off > SPEED_CHECK_FRACTION and off > _student_quantile(freedom) * spread
+        if trusted:
+            speed, latency = measured_c, (fitted if max_latency > 0 else 0.0)
+    return _walls_heard(h, ringing, floored, pulse, direct, fs, speed, latency, array, settings, expected_planes)
 
 
 #: By default the speed of sound the direct sound measures is taken where it differs from the
