@@ -215,7 +215,7 @@ def open_dataset(path: Path, speed_of_sound: float = 343.0, scan: bool = True) -
     try:
         info = _check(f, path, speed_of_sound)
         ir = f["Data.IR"]
-        delay = _delays(f, path, info.array.n_microphones)
+        delays = _delays(f, path, info.measurements, info.array.n_microphones)
 
         def read(m: int) -> NDArray[np.float64]:
             try:
@@ -225,8 +225,8 @@ def open_dataset(path: Path, speed_of_sound: float = 343.0, scan: bool = True) -
             rirs = data[:, :, 0] if data.ndim == 3 else data
             if not np.all(np.isfinite(rirs)):
                 raise DatasetError(f"{path}: Data.IR of measurement {m} holds NaN or inf")
-            if delay.any():
-                rirs = np.stack([np.concatenate([np.zeros(d), row])[: rirs.shape[1]] for d, row in zip(delay, rirs)])
+            if delays[m].any():
+                rirs = np.stack([np.concatenate([np.zeros(d), row])[: rirs.shape[1]] for d, row in zip(delays[m], rirs)])
             return rirs
 
         for m in range(info.measurements if scan else 0):  # every IR checked before any work is done
@@ -360,12 +360,18 @@ def _room(f, path: Path) -> tuple[NDArray[np.float64] | None, NDArray[np.float64
     return b - a, a
 
 
-def _delays(f, path: Path, receivers: int) -> NDArray[np.int64]:
-    """Data.Delay per receiver, whole samples (prepended to the IRs)."""
+def _delays(f, path: Path, measurements: int, receivers: int) -> NDArray[np.int64]:
+    """Data.Delay of every measurement and receiver, emitter 0's, in whole samples (prepended
+    to the IRs): (M, R), from SOFA's (I or M, R, I or E) or (I or M, R)."""
     if "Data.Delay" not in f.variables:
-        return np.zeros(receivers, dtype=np.int64)
+        return np.zeros((measurements, receivers), dtype=np.int64)
     delay = _values(f, path, "Data.Delay")
-    per_receiver = np.broadcast_to(delay.reshape(delay.shape[0], -1)[0] if delay.ndim > 1 else delay, (receivers,))
-    if not np.all(np.isfinite(per_receiver)) or np.any(per_receiver < 0) or not np.allclose(per_receiver, np.rint(per_receiver)):
-        raise DatasetError(f"{path}: Data.Delay must be whole, non-negative samples, got {per_receiver.tolist()}")
-    return np.rint(per_receiver).astype(np.int64)
+    given = delay.shape
+    delay = delay[:, :, 0] if delay.ndim == 3 else delay
+    if delay.ndim != 2 or delay.shape[0] not in (1, measurements) or delay.shape[1] not in (1, receivers):
+        raise DatasetError(f"{path}: dimensions disagree: Data.Delay has shape {given}, expected (1 or {measurements}, "
+                           f"{receivers}, 1 or emitters) for Data.IR's {measurements} measurements of {receivers} receivers")
+    delay = np.broadcast_to(delay, (measurements, receivers))
+    if not np.all(np.isfinite(delay)) or np.any(delay < 0) or not np.allclose(delay, np.rint(delay)):
+        raise DatasetError(f"{path}: Data.Delay must be whole, non-negative samples, got {np.unique(delay).tolist()[:8]}")
+    return np.rint(delay).astype(np.int64)

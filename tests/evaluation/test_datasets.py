@@ -176,6 +176,33 @@ def test_a_foreign_file_is_evaluated_with_everything_taken_from_it(tmp_path):
                                  "written_by_acoustic_slam": False}
 
 
+def test_delays_are_taken_per_measurement_and_receiver_and_of_the_first_emitter(tmp_path):
+    """Data.Delay (M, R, E) that differs by measurement and receiver, beside a second
+    emitter's junk IRs: each measurement's IRs are put back where its own delays say."""
+    import sofar
+
+    from evaluation.sofa_dataset import open_dataset
+
+    plain, delayed = tmp_path / "plain.sofa", tmp_path / "delayed.sofa"
+    foreign_file(plain, measurements=6)
+    sofa = sofar.read_sofa(str(plain), verify=False, verbose=False)
+    ir = np.asarray(sofa.Data_IR)[..., 0]
+    delay = np.arange(6)[:, None] + np.arange(4)[None, :]  # m + r samples, before any direct sound
+    shifted = np.zeros_like(ir)
+    for m in range(6):
+        for r in range(4):
+            shifted[m, r, : ir.shape[2] - delay[m, r]] = ir[m, r, delay[m, r]:]
+    sofa.Data_IR = np.stack([shifted, np.ones_like(shifted)], axis=3)
+    sofa.EmitterPosition = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1]])[:, :, None]
+    sofa.Data_Delay = np.stack([delay, np.zeros_like(delay)], axis=2).astype(np.float64)
+    sofar.write_sofa(str(delayed), sofa)
+    with open_dataset(plain) as (_, read_plain), open_dataset(delayed) as (info, read_delayed):
+        assert info.measurements == 6
+        for m in range(6):
+            np.testing.assert_array_equal(read_delayed(m)[:, : ir.shape[2] - 8], read_plain(m)[:, : ir.shape[2] - 8])
+            assert np.all(read_plain(m)[:, :9] == 0.0)  # what the delays stand for
+
+
 def test_synthesized_odometry_without_noise_is_the_relative_pose():
     poses = np.array([[1.0, 1.0, 1.0, 0.0], [1.3, 1.0, 1.0, 0.0], [1.3, 1.0, 1.0, np.pi / 2], [1.2, 1.4, 1.0, 2.0]])
     odometry = synthesized_odometry(poses, (0.0, 0.0), np.random.default_rng(0))
