@@ -264,6 +264,12 @@ def _cartesian(values: NDArray[np.float64], kind: str) -> NDArray[np.float64]:
                      radius * np.sin(elevation)], axis=-1)
 
 
+def _is_up(vectors: NDArray[np.float64]) -> bool:
+    """Whether every row points along +z."""
+    norms = np.linalg.norm(vectors, axis=1, keepdims=True)
+    return bool(np.all(norms > 0) and np.allclose(vectors / np.maximum(norms, 1e-300), [0.0, 0.0, 1.0], atol=1e-6))
+
+
 def _type_of(f, name: str) -> str:
     return str(getattr(f[name], "Type", "cartesian"))
 
@@ -298,13 +304,13 @@ def _check(f, path: Path, speed_of_sound: float) -> DatasetInfo:
     if np.ptp(receiver, axis=2).max(initial=0.0) > 1e-9:
         raise DatasetError(f"{path}: the receivers move relative to the listener; the array must be rigid")
     microphones = _cartesian(receiver[:, :, 0], _type_of(f, "ReceiverPosition"))
-    position = _rows(f, path, "ListenerPosition", measurements)
+    position = _cartesian(_rows(f, path, "ListenerPosition", measurements), _type_of(f, "ListenerPosition"))
     view = _cartesian(_rows(f, path, "ListenerView", measurements), _type_of(f, "ListenerView"))
     if "ListenerUp" in f.variables:
-        up = _rows(f, path, "ListenerUp", measurements)
-        up = up / np.linalg.norm(up, axis=1, keepdims=True)
-        if not np.allclose(up, [0.0, 0.0, 1.0], atol=1e-6):
-            raise DatasetError(f"{path}: ListenerUp must be +z (the robot drives on the floor), got {up[0].tolist()}")
+        # ListenerView_Type is the Up's as well; files in the wild write a spherical one's Up either way
+        stored = _rows(f, path, "ListenerUp", measurements)
+        if not any(_is_up(_cartesian(stored, kind)) for kind in {_type_of(f, "ListenerView"), "cartesian"}):
+            raise DatasetError(f"{path}: ListenerUp must be +z (the robot drives on the floor), got {stored[0].tolist()}")
     if np.any(np.abs(view[:, 2]) > 1e-6 * np.linalg.norm(view, axis=1)):
         raise DatasetError(f"{path}: ListenerView must be horizontal (the robot drives on the floor)")
     heading = np.arctan2(view[:, 1], view[:, 0])

@@ -203,6 +203,30 @@ def test_delays_are_taken_per_measurement_and_receiver_and_of_the_first_emitter(
             assert np.all(read_plain(m)[:, :9] == 0.0)  # what the delays stand for
 
 
+@pytest.mark.parametrize("up", [[0.0, 90.0, 1.0], [0.0, 0.0, 1.0]])
+def test_spherical_listener_positions_and_views_are_read(tmp_path, up):
+    """ListenerPosition and ListenerView in spherical coordinates (azimuth, elevation in
+    degrees, radius in metres), ListenerUp written in that type (0, 90, 1) or, as some files
+    do, in cartesian: the same poses as the cartesian file."""
+    from evaluation.sofa_dataset import open_dataset
+
+    def spherical(f):
+        for name in ("ListenerPosition", "ListenerView"):
+            v = np.asarray(f[name][:])
+            radius = np.linalg.norm(v, axis=1)
+            f[name][:] = np.column_stack([np.degrees(np.arctan2(v[:, 1], v[:, 0])), np.degrees(np.arcsin(v[:, 2] / radius)),
+                                          radius])
+            f[name].Type, f[name].Units = "spherical", "degree, degree, metre"
+        f["ListenerUp"][:] = [up]
+
+    foreign_file(tmp_path / "plain.sofa", measurements=5)
+    foreign_file(tmp_path / "spherical.sofa", measurements=5, mutate=spherical)
+    with open_dataset(tmp_path / "plain.sofa", scan=False) as (plain, _), \
+            open_dataset(tmp_path / "spherical.sofa", scan=False) as (turned, _):
+        np.testing.assert_allclose(turned.poses, plain.poses, atol=1e-9)
+        np.testing.assert_allclose(turned.array.source, plain.array.source, atol=1e-9)
+
+
 def test_synthesized_odometry_without_noise_is_the_relative_pose():
     poses = np.array([[1.0, 1.0, 1.0, 0.0], [1.3, 1.0, 1.0, 0.0], [1.3, 1.0, 1.0, np.pi / 2], [1.2, 1.4, 1.0, 2.0]])
     odometry = synthesized_odometry(poses, (0.0, 0.0), np.random.default_rng(0))
