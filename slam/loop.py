@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from frontend import ExcitationSignal, observe_recording
+from frontend import ExcitationSignal, WallObservation, observe_recording
 from frontend.array import ArrayGeometry
 from frontend.settings import FrontendSettings
 from slam.backends import Backend
@@ -62,6 +62,20 @@ def expected_planes(backend: Backend) -> NDArray[np.float64] | None:
     rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     normals = walls[:, :3] @ rotation  # R^T n, row-wise
     offsets = walls[:, :3] @ np.array([x, y, z]) + walls[:, 3]
+    return np.column_stack([normals, offsets])
+
+
+def heard_walls(observations: Sequence[WallObservation], pose: NDArray[np.float64], confidence: float) -> NDArray[np.float64]:
+    """The walls of `observations` with at least `confidence`, in the world frame as seen from
+    `pose` (x, y, z, heading): rows (nx, ny, nz, d), normals into the room."""
+    kept = [o for o in observations if o.first_order_confidence >= confidence]
+    if not kept:
+        return np.zeros((0, 4))
+    x, y, z, heading = pose
+    c, s = np.cos(heading), np.sin(heading)
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    normals = np.array([o.normal for o in kept]) @ rotation.T  # R n, row-wise
+    offsets = np.array([o.offset_m for o in kept]) - normals @ np.array([x, y, z])
     return np.column_stack([normals, offsets])
 
 
@@ -123,8 +137,9 @@ def run_online(
             # a move the odometry says fell well short ran into something the map does not hold
             blocked = command is not None and odometry is not None and command[0] > 0 and odometry.distance_m < 0.5 * command[0]
             if steer and step >= settings.start_listens:
-                command = plan(backends[0].current_pose(), backends[0].walls(), settings, blocked=blocked,
-                               extents=backends[0].wall_extents())
+                pose = backends[0].current_pose()
+                command = plan(pose, backends[0].walls(), settings, blocked=blocked, extents=backends[0].wall_extents(),
+                               heard=heard_walls(observations, pose, settings.heard_confidence))
             else:  # listening at the start pose, or a replay (whose moves are recorded)
                 command = (0.0, 0.0)
             planned = time.perf_counter()

@@ -6,9 +6,10 @@ from the backend's current map (vertical planes only), steers along the followed
 direction and turns by the angle to the next wall, so rooms that are not rectangles work
 too. A wall more than 3 m to the right is not followed: the robot keeps its heading until a
 wall ahead turns it. It keeps 0.5 m from every wall: it never commands a move that would bring
-it within 0.6 m of a mapped one (the extra 0.1 m is for the move's and the map's own errors);
-with no wall known it creeps forward, and when a move falls short (the odometry says
-so: a bump into something unmapped) it turns left on the spot.
+it within 0.6 m of a mapped one (the extra 0.1 m is for the move's and the map's own errors),
+nor of one heard at its pose that the map does not hold yet; with no wall known it creeps
+forward, and when a move falls short (the odometry says so: a bump into something unmapped)
+it turns left on the spot.
 """
 
 from __future__ import annotations
@@ -46,6 +47,13 @@ class PlannerSettings:
     #: the first steps, before the odometry's heading error grows, and no later observation can
     #: correct it. Listening at the start many times pins it down (at 20 dB with 2 deg/m
     #: odometry, 20 listens cut the thesis room's map error about threefold).
+    #: The map confirms a wall only once it is heard from several poses (`association.
+    #: confirmations`), and where echoes are weak (15 dB in the thesis's absorbing room) that
+    #: is within a step or two of it: a wall heard now, not yet mapped, keeps the robot off it.
+    heard_confidence: float = setting(
+        0.5, "walls heard at the current pose with at least this first-order confidence keep the robot off them "
+        "before the map holds them (above 1: only mapped walls)", low=0.0,
+    )
     start_listens: int = setting(
         20, "measurements at the known start pose before the first move (they fix the map's orientation)", low=0
     )
@@ -113,17 +121,23 @@ def _along(planes: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def plan(
     pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT, *, blocked: bool = False,
-    extents: NDArray[np.float64] | None = None,
+    extents: NDArray[np.float64] | None = None, heard: NDArray[np.float64] | None = None,
 ) -> tuple[float, float]:
     """The next move (forward_m, turn_rad) from `pose` (x, y, z, heading) given the mapped
     walls (rows nx, ny, nz, d in the world frame, normals into the room) and, if known, where
     each was heard from end to end (`extents`, (W, 2, 3)): then a wall is a segment, followed
-    round its end at a reflex corner and not in the way beyond it. `blocked`: the last move
-    fell short (a bump the map does not explain); then the robot turns left on the spot."""
+    round its end at a reflex corner and not in the way beyond it. `heard`: walls heard at
+    this pose and not (yet) mapped, rows as `walls`: the robot keeps off them as off mapped
+    walls, each a segment about its point nearest the robot, but follows only mapped ones.
+    `blocked`: the last move fell short (a bump the map does not explain); then the robot
+    turns left on the spot."""
     if blocked:
         return 0.0, np.pi / 2
     view = _Walls.of(pose, walls, extents)
     forward, turn = _follow(pose, view, settings)
+    if heard is not None and len(heard):
+        view = _with_heard(pose, walls, extents, np.asarray(heard, dtype=np.float64).reshape(-1, 4))
+        forward, turn = _safe(pose, view, forward, turn, settings)
     blocking = _limiting_wall(pose, view, turn, settings)
     if forward < 0.5 * settings.creep_m and blocking is not None:
         # held up by a wall that is neither ahead nor on the right (grazed on the left, say):
@@ -131,6 +145,20 @@ def plan(
         normal = view.planes[blocking, :2]
         return _safe(pose, view, settings.max_step_m, _wrap(np.arctan2(normal[1], normal[0]) - np.pi / 2 - pose[3]), settings)
     return forward, turn
+
+
+def _with_heard(pose, walls, extents, heard) -> _Walls:
+    """The mapped walls and those just heard, each heard one a segment at its point nearest
+    the robot (widened, as every heard extent is, by SEGMENT_MARGIN_M)."""
+    rows = walls.reshape(-1, 4)
+    feet = pose[:3][None, :] - (heard[:, :3] @ pose[:3] + heard[:, 3])[:, None] * heard[:, :3]
+    ends = np.repeat(feet[:, None, :], 2, axis=1)
+    if extents is None or not len(extents):
+        # the mapped walls without extents are whole planes: ends far along each
+        along = np.column_stack([-rows[:, 1], rows[:, 0], np.zeros(len(rows))])
+        foot = pose[:3][None, :] - (rows[:, :3] @ pose[:3] + rows[:, 3])[:, None] * rows[:, :3]
+        extents = np.stack([foot - 1e6 * along, foot + 1e6 * along], axis=1)
+    return _Walls.of(pose, np.vstack([rows, heard]), np.concatenate([np.asarray(extents).reshape(-1, 2, 3), ends]))
 
 
 def _follow(pose: NDArray[np.float64], view: _Walls, settings: PlannerSettings) -> tuple[float, float]:

@@ -16,7 +16,7 @@ from slam.gating import LANDMARK_SIGMAS, gate_distances
 from slam.phantoms import explained_as_image, mirror
 from slam.factor_graph import FactorGraphBackend
 from slam.geometry import PlanarMotion, plane_covariance, plane_from_wall_point
-from slam.loop import run_online
+from slam.loop import heard_walls, run_online
 from slam.planner import plan
 
 
@@ -361,6 +361,43 @@ def test_from_the_middle_of_a_large_room_the_robot_finds_a_wall_and_goes_round(h
     truth = np.array([[p.x, p.y] for p in world.truth])
     assert perimeter_coverage(room, truth) >= 0.95
     assert world.collisions == 0
+
+
+def test_the_walls_heard_at_a_pose_are_the_world_planes_they_came_off():
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        normal = np.append(rng.normal(size=2), rng.normal(0.0, 0.1))
+        plane = np.append(normal / np.linalg.norm(normal), rng.uniform(-3.0, -1.0))  # the robot in front
+        pose = Pose(*rng.uniform(-0.5, 0.5, 3), rng.uniform(-np.pi, np.pi))
+        if plane[:3] @ pose.position + plane[3] <= 0.2:
+            continue
+        heard = heard_walls([_observation(plane, pose)], np.array([pose.x, pose.y, pose.z, pose.heading]), 0.5)
+        np.testing.assert_allclose(heard, plane[None, :], atol=1e-12)
+    assert heard_walls([], np.zeros(4), 0.5).shape == (0, 4)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_walls_heard_but_not_yet_mapped_keep_the_robot_off_them(seed):
+    """Nothing mapped (echoes too weak for three sightings to confirm a wall before the robot
+    reaches it), every wall heard at every pose: 300 steps in a random shoebox touch none and
+    keep half a metre from each. Without the walls heard it creeps into them."""
+    rng = np.random.default_rng(seed)
+    room = ShoeboxRoom(rng.uniform(3.0, 12.0, 3))
+    start = Pose(*rng.uniform(1.0, room.dimensions - 1.0), rng.uniform(-np.pi, np.pi))
+    for listening in (True, False):
+        world = SimulatedWorld(room, start, DEFAULT_ARRAY, excitation=None, snr_db=None,
+                               odometry_noise=OdometryNoise(0.02, 2.0), rng=np.random.default_rng(seed))
+        nearest = np.inf
+        for _ in range(300):
+            pose = world.pose
+            at = np.array([pose.x, pose.y, pose.z, pose.heading])
+            heard = heard_walls([_observation(p, pose) for p in room.planes], at, 0.5) if listening else None
+            world.move(*plan(at, np.zeros((0, 4)), heard=heard))
+            nearest = min(nearest, world.pose.x, world.pose.y, *(room.dimensions[:2] - [world.pose.x, world.pose.y]))
+        if listening:
+            assert world.collisions == 0 and nearest >= 0.5
+        else:
+            assert world.collisions > 0
 
 
 def _observation(world_plane: np.ndarray, pose: Pose, source: np.ndarray = DEFAULT_ARRAY.source):
