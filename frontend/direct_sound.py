@@ -98,8 +98,9 @@ def estimate_speed_of_sound(direct_delays_samples: NDArray[np.float64], array: A
         c = float(np.sum(distances**2) / np.sum(distances * times))
         latency = 0.0
     else:
-        slope, intercept = np.polyfit(distances, times, 1)
-        c, latency = float(1.0 / slope), float(intercept * fs)
+        spread = distances - distances.mean()  # least squares in closed form: np.polyfit's line, cheaper
+        slope = float(spread @ (times - times.mean()) / (spread @ spread))
+        c, latency = 1.0 / slope, float((times.mean() - slope * distances.mean()) * fs)
     residual = direct_delays_samples - (latency + distances * fs / c)
     return c, latency, float(np.sqrt(np.mean(residual**2)))
 
