@@ -20,6 +20,12 @@ def planar_pose(x: float, y: float, z: float, heading: float) -> gtsam.Pose3:
     return gtsam.Pose3(gtsam.Rot3.Yaw(heading), np.array([x, y, z]))
 
 
+def yaw_rotation(heading: float) -> NDArray[np.float64]:
+    """The rotation (3, 3) about +z by `heading` (rad): robot frame to world."""
+    c, s = np.cos(heading), np.sin(heading)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 @dataclass(frozen=True)
 class PlanarMotion:
     """One step of planar odometry: the new pose in the old pose's frame, (dx, dy) in metres

@@ -19,8 +19,9 @@ from numpy.typing import NDArray
 from frontend import ExcitationSignal, WallObservation, observe_recording
 from frontend.array import ArrayGeometry
 from frontend.settings import FrontendSettings
+from slam.association import world_planes
 from slam.backends import Backend
-from slam.geometry import PlanarMotion
+from slam.geometry import PlanarMotion, yaw_rotation
 from slam.planner import PlannerSettings, plan
 
 
@@ -58,9 +59,7 @@ def expected_planes(backend: Backend) -> NDArray[np.float64] | None:
     if walls.shape[0] == 0:
         return None
     x, y, z, heading = backend.current_pose()
-    c, s = np.cos(heading), np.sin(heading)
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    normals = walls[:, :3] @ rotation  # R^T n, row-wise
+    normals = walls[:, :3] @ yaw_rotation(heading)  # R^T n, row-wise
     offsets = walls[:, :3] @ np.array([x, y, z]) + walls[:, 3]
     return np.column_stack([normals, offsets])
 
@@ -68,15 +67,8 @@ def expected_planes(backend: Backend) -> NDArray[np.float64] | None:
 def heard_walls(observations: Sequence[WallObservation], pose: NDArray[np.float64], confidence: float) -> NDArray[np.float64]:
     """The walls of `observations` with at least `confidence`, in the world frame as seen from
     `pose` (x, y, z, heading): rows (nx, ny, nz, d), normals into the room."""
-    kept = [o for o in observations if o.first_order_confidence >= confidence]
-    if not kept:
-        return np.zeros((0, 4))
-    x, y, z, heading = pose
-    c, s = np.cos(heading), np.sin(heading)
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    normals = np.array([o.normal for o in kept]) @ rotation.T  # R n, row-wise
-    offsets = np.array([o.offset_m for o in kept]) - normals @ np.array([x, y, z])
-    return np.column_stack([normals, offsets])
+    wall_points = [-o.offset_m * o.normal for o in observations if o.first_order_confidence >= confidence]
+    return world_planes(np.reshape(wall_points, (-1, 3)), yaw_rotation(pose[3]), np.asarray(pose[:3], dtype=np.float64))
 
 
 def run_online(
