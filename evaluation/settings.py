@@ -172,7 +172,6 @@ class Scenario:
                 f"{setting_name(self, 'start')} {_text(self.start)} lies outside the room {_text(self.room)}{hint}"
             )
 
-
     def _check_engine_options(self) -> None:
         """Refuse an option the chosen engine would silently leave out."""
         if self.engine is Engine.BUILTIN and self.material is not None:
