@@ -450,10 +450,10 @@ def _with_shared_pairs(
     arrivals = at[:, None] + np.array([-SHARED_OFFSET_SAMPLES, SHARED_OFFSET_SAMPLES])[None, :]
     amplitudes = np.array([own_strength[p][::1 if order == 0 else -1] for p, _, order in rows]) / at[:, None]
     resolved, spread, misfit = merged_check(channels, peaks, arrivals, np.full(arrivals.shape, SHARED_SIGMA_SAMPLES), amplitudes)
-    fit_of = {(p, ch, order): r for r, (p, ch, order) in enumerate(rows)}
-    best = [_best_way(times[a], times[b], sigmas[a], sigmas[b], shared[p], [fit_of[(p, int(ch), o)] for ch in
-                      np.flatnonzero(shared[p]) for o in (0, 1)], resolved, spread, misfit, microphones, samples_per_metre,
-                      chi2_gate) for p, (a, b) in enumerate(pairs)]
+    # rows come pair by pair, each shared channel's two orders together
+    fits = np.arange(len(rows)).reshape(-1, 2)
+    best = _best_ways(times[pairs], sigmas[pairs], shared, np.split(fits, np.cumsum(np.sum(shared, axis=1))[:-1]),
+                      resolved, spread, misfit, microphones, samples_per_metre, chi2_gate)
     accepted, members, used = [], [], held.copy()
     for p in np.argsort([np.inf if way is None else way[0] for way in best]):
         if best[p] is None:
@@ -471,39 +471,51 @@ def _with_shared_pairs(
                              for way, (a, b) in zip(accepted, np.array(members).reshape(-1, 2))))
 
 
-def _best_way(
-    times_a: NDArray[np.float64], times_b: NDArray[np.float64], sigmas_a: NDArray[np.float64], sigmas_b: NDArray[np.float64],
-    shared: NDArray[np.bool_], fits: list[int], resolved: NDArray[np.float64], spread: NDArray[np.float64],
-    misfit: NDArray[np.float64], microphones: NDArray[np.float64], samples_per_metre: float, chi2_gate: float,
-) -> tuple[float, NDArray[np.float64], Located, NDArray[np.bool_]] | None:
-    """Of the ways to hand each `shared` channel's two resolved arrivals to echoes a and b
-    (`fits`: for each shared channel, the rows of `resolved`, `spread` and `misfit` that fitted
-    a's echo the earlier, then the later), the one whose two groups fit the ranges best: its
-    total chi-square, both groups' times (2, M) and where they are, and `shared`; None unless
-    both pass the gate and every other way fits worse by SHARED_MARGIN_CHI2."""
-    channels = np.flatnonzero(shared)
-    n_ways = 2**channels.size
-    both = np.tile(np.stack([times_a, times_b]), (n_ways, 1, 1))  # (ways, 2, M)
-    both_sigma = np.tile(np.stack([sigmas_a, sigmas_b]), (n_ways, 1, 1))
-    worst = np.zeros(n_ways)
-    for way in range(n_ways):
-        for bit, ch in enumerate(channels):
-            later = (way >> bit) & 1  # 0: a's echo the earlier
-            row = fits[2 * bit + later]
-            mine, theirs = (0, 1) if later == 0 else (1, 0)
-            both[way, :, ch] = resolved[row, [mine, theirs]]
-            both_sigma[way, :, ch] = spread[row, [mine, theirs]]
-            worst[way] = max(worst[way], misfit[row])
-    located = locate(both.reshape(-1, shared.size) / samples_per_metre, microphones,
-                     both_sigma.reshape(-1, shared.size) / samples_per_metre)
-    chi2 = located.chi2.reshape(n_ways, 2)
-    total = np.where(worst <= 1.0, chi2.sum(axis=1), np.inf)
-    ranked = np.argsort(total)
-    w = int(ranked[0])
-    if not (np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2):
-        return None
-    rows = slice(2 * w, 2 * w + 2)
-    return float(total[w]), both[w], Located(located.positions[rows], located.covariances[rows], located.chi2[rows]), shared
+def _best_ways(
+    times: NDArray[np.float64], sigmas: NDArray[np.float64], shared: NDArray[np.bool_], fits: list[NDArray[np.int64]],
+    resolved: NDArray[np.float64], spread: NDArray[np.float64], misfit: NDArray[np.float64], microphones: NDArray[np.float64],
+    samples_per_metre: float, chi2_gate: float,
+) -> list[tuple[float, NDArray[np.float64], Located, NDArray[np.bool_]] | None]:
+    """For each pair p of echoes (`times` and `sigmas` (P, 2, M)), of the ways to hand each
+    `shared` channel's two resolved arrivals to its two echoes (`fits[p]`, a row for each
+    shared channel: the rows of `resolved`, `spread` and `misfit` that fitted the first echo
+    the earlier, then the later), the one whose two groups fit the ranges best: its total
+    chi-square, both groups' times (2, M) and where they are, and `shared[p]`; None unless
+    both pass the gate and every other way fits worse by SHARED_MARGIN_CHI2. All ways of all
+    pairs are located at once."""
+    ways_times, ways_sigmas, worst = [], [], []
+    for p, rows in enumerate(fits):
+        channels = np.flatnonzero(shared[p])
+        later = (np.arange(2**channels.size)[:, None] >> np.arange(channels.size)[None, :]) & 1  # (ways, shared): 0, the first's the earlier
+        row = rows[np.arange(channels.size)[None, :], later]
+        both, both_sigma = np.repeat(times[p][None], len(later), axis=0), np.repeat(sigmas[p][None], len(later), axis=0)
+        first = later == 0
+        both[:, 0, channels] = np.where(first, resolved[row, 0], resolved[row, 1])
+        both[:, 1, channels] = np.where(first, resolved[row, 1], resolved[row, 0])
+        both_sigma[:, 0, channels] = np.where(first, spread[row, 0], spread[row, 1])
+        both_sigma[:, 1, channels] = np.where(first, spread[row, 1], spread[row, 0])
+        ways_times.append(both)
+        ways_sigmas.append(both_sigma)
+        worst.append(np.max(misfit[row], axis=1))
+    n_channels = shared.shape[1]
+    located = locate(np.concatenate(ways_times).reshape(-1, n_channels) / samples_per_metre, microphones,
+                     np.concatenate(ways_sigmas).reshape(-1, n_channels) / samples_per_metre)
+    best: list[tuple[float, NDArray[np.float64], Located, NDArray[np.bool_]] | None] = []
+    first_row = 0  # of the pair's ways' groups, two a way
+    for p, (both, pair_worst) in enumerate(zip(ways_times, worst)):
+        n_ways = len(both)
+        chi2 = located.chi2[first_row : first_row + 2 * n_ways].reshape(n_ways, 2)
+        total = np.where(pair_worst <= 1.0, chi2.sum(axis=1), np.inf)
+        ranked = np.argsort(total)
+        w = int(ranked[0])
+        if np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2:
+            kept = slice(first_row + 2 * w, first_row + 2 * w + 2)
+            best.append((float(total[w]), both[w], Located(located.positions[kept], located.covariances[kept], located.chi2[kept]),
+                         shared[p]))
+        else:
+            best.append(None)
+        first_row += 2 * n_ways
+    return best
 
 
 @njit(cache=True)

@@ -330,7 +330,8 @@ def _walls_heard(h, ringing, floored, pulse, direct, fs, c, latency, array, sett
         h, PeakMethod.DEFAULT, start=int(start), end=end, bandwidth=direct.bandwidth, expected=expected,
         detection_sigmas=settings.detection_sigmas, expected_sigmas=settings.expected_sigmas,
         sidelobe_refit=settings.sidelobe_refit, diffuse_sigmas=settings.diffuse_sigmas, noises=end_noises,
-        floor_rirs=floored, pulse=pulse,
+        floor_rirs=floored, pulse=pulse, max_peaks=settings.max_peaks,
+        full_end=int(np.ceil(settings.full_path_m * samples_per_metre + latency)),
     )):
         assert peaks.fit_residuals is not None and peaks.local_floors is not None  # the pulse fit leaves both
         found_delays.append(peaks.delays_samples - latency)

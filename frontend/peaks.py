@@ -274,6 +274,8 @@ def find_peaks_per_channel(
     noises: list[float] | None = None,
     floor_rirs: NDArray[np.float64] | None = None,
     pulse: Sidelobes | None = None,
+    max_peaks: int | None = None,
+    full_end: int = 0,
 ) -> list[Peaks]:
     """`find_peaks` on every row of `rirs` (M, N), the pulse fits of all rows done together.
     Each row's noise sigma is `noises`, or measured on its end (`noise_floors`), and the local
@@ -302,6 +304,9 @@ def find_peaks_per_channel(
     noises = noise_floors(h, end) if noises is None else list(noises)
     levels = [detection_threshold(noise, row, detection_sigmas) if threshold is None else float(threshold) for noise, row in zip(noises, h)]
     indices = [local_maxima(row, level, int(start), end, sidelobes) for row, level in zip(h, levels)]
+    if max_peaks is not None:
+        end = search_end(indices, max_peaks, end, full_end)
+        indices = [index[index < end] for index in indices]
     lowest = list(levels)  # the least threshold a row's peaks may have passed
     if expected is not None:
         lowest = [min(level, expected_threshold(noise, row, expected_sigmas)) for noise, row, level in zip(noises, h, levels)]
@@ -364,6 +369,12 @@ def find_peaks_per_channel(
               floors.at(r, tau[row_of == r] - offsets[r]))
         for r in range(n_rows)
     ]
+
+
+def search_end(indices: list[NDArray[np.int64]], most: int, end: int, full_end: int = 0) -> int:
+    """Where a search that keeps at most `most` of every row's sorted peak `indices` past
+    `full_end` ends (exclusive): at the first row's next peak, or at `end`."""
+    return min([end] + [max(int(index[most]), full_end) for index in indices if index.size > most])
 
 
 class _LocalFloors:

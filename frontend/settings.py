@@ -101,6 +101,15 @@ class FrontendSettings:
         FrontendMethod.DEFAULT, "echo processing: 'default' (this project's) or 'thesis' (appendix A.3)", flag="--frontend"
     )
     max_path_m: float = setting(20.0, "longest echo path searched (m), default method", above=0.0)
+    max_peaks: int | None = setting(
+        48, "past full_path_m the search ends before any channel's next peak once one has this many (default "
+        "method): a reverberant room's dense late echoes cost time and are seldom first-order; unset: no end but "
+        "max_path_m", above=0,
+    )
+    full_path_m: float = setting(
+        8.0, "echo paths up to this (m) are searched in full, however many peaks they hold (walls within half of it)",
+        low=0.0,
+    )
     min_echo_path_m: float = setting(
         0.6, "echo paths shorter than this (m) are not searched: a wall within half of it would be inside the robot",
         low=0.0,

@@ -376,6 +376,35 @@ def test_microphones_off_their_places_do_not_bend_the_speed_of_sound_by_default(
     assert len(errors[None]) >= len(errors[False])
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_search_ended_in_a_reverberant_tail_hears_the_near_walls_as_the_whole_search(seed, monkeypatch):
+    """Image order 6, reflection 0.9 (random room and pose): the default search ends once a
+    channel has `max_peaks` peaks past `full_path_m`, fits far fewer pulses than the search to
+    `max_path_m`, and hears the same walls within 3.5 m to a micrometre."""
+    import frontend.observe
+    from frontend.peaks import find_peaks_per_channel
+    from sim.engines import BuiltinEngine
+
+    rng = np.random.default_rng(seed)
+    room = rng.uniform([4.0, 4.0, 2.6], [9.0, 9.0, 3.5])
+    body = transducers(Pose(*rng.uniform(1.0, room - 1.0), rng.uniform(-np.pi, np.pi)))
+    rirs = BuiltinEngine(ShoeboxRoom(room, 0.9), 6).rirs(body.source, body.microphones, FS, C, 8192, rng)
+    rirs = rirs + rng.normal(0.0, 1e-4 * np.abs(rirs).max(), rirs.shape)  # about what MLS-15 leaves at 30 dB
+    fitted = []
+
+    def counting(*args, **kwargs):
+        peaks = find_peaks_per_channel(*args, **kwargs)
+        fitted.append(max(len(p) for p in peaks))
+        return peaks
+
+    monkeypatch.setattr(frontend.observe, "find_peaks_per_channel", counting)
+    heard = [[(o.offset_m, *o.normal) for o in observe_walls(rirs, FS, settings=s) if o.first_order_confidence >= 0.5
+              and o.offset_m < 3.5] for s in (FrontendSettings(), FrontendSettings(max_peaks=None))]
+    assert 2 * fitted[0] < fitted[1]
+    assert len(heard[0]) >= 3
+    np.testing.assert_allclose(heard[0], heard[1], atol=1e-6)
+
+
 def test_thesis_mode_finds_the_near_walls_within_centimetres():
     """Integer peaks, the co-located wall and eq. 3.6's slip: a few cm, as the thesis found."""
     room = ShoeboxRoom([10.0, 10.0, 10.0])

@@ -197,14 +197,44 @@ def test_looking_for_hidden_arrivals_only_beside_echoes_that_stand_out_hears_the
         return find
 
     from frontend.peaks import find_peaks_per_channel
+    from frontend.settings import FrontendSettings
+    whole = FrontendSettings(max_peaks=None)  # the dense late echoes too, where most bent pulses are
     heard = {}
     for search_everywhere in (False, True):
         monkeypatch.setattr(frontend.observe, "find_peaks_per_channel", counting(search_everywhere))
-        heard[search_everywhere] = [(o.offset_m, *o.normal) for o in observe_walls(rirs, DEFAULT_ARRAY.fs)
+        heard[search_everywhere] = [(o.offset_m, *o.normal) for o in observe_walls(rirs, DEFAULT_ARRAY.fs, settings=whole)
                                     if o.first_order_confidence >= 0.5]
     assert fitted[False] < fitted[True]
     assert len(heard[False]) >= 4
     np.testing.assert_allclose(heard[False], heard[True], atol=1e-6)
+
+
+def test_a_search_ends_before_any_channels_next_peak_once_one_has_enough_but_never_inside_the_full_path():
+    from frontend.peaks import search_end
+
+    rows = [np.array([10, 20, 30, 40]), np.array([12, 25]), np.array([11, 19, 29, 35, 50])]
+    assert search_end(rows, 3, 100) == 35  # the third row's fourth peak; the first row's is at 40
+    assert search_end(rows, 3, 100, full_end=38) == 38  # ... but the search holds on to 38
+    assert search_end(rows, 3, 30) == 30
+    assert search_end(rows, 5, 100) == 100  # no row has more than five
+
+
+def test_a_capped_search_fits_the_same_pulses_before_its_end():
+    """Twenty pulses a channel: capped at eight past sample 60, the search keeps the pulses
+    before the ninth (in either channel), timed as the whole search times them."""
+    rng = np.random.default_rng(5)
+    taus = np.sort(rng.uniform(40.0, 400.0, (2, 20)), axis=1)
+    taus[:, 1:] += 12.0 * np.arange(1, 20)[None, :]  # well apart
+    rirs = render_rirs(taus, rng.uniform(0.5, 1.0, (2, 20)), 800, Pulse.PETERSON)
+    from frontend.peaks import find_peaks_per_channel
+
+    whole = find_peaks_per_channel(rirs, start=20, bandwidth=PETERSON_BANDWIDTH)
+    capped = find_peaks_per_channel(rirs, start=20, bandwidth=PETERSON_BANDWIDTH, max_peaks=8, full_end=60)
+    end = np.rint(taus[:, 8]).min()  # a pulse's peak is at its nearest sample
+    for w, c, t in zip(whole, capped, taus):
+        np.testing.assert_allclose(w.delays_samples, t, atol=1e-6)
+        np.testing.assert_allclose(c.delays_samples, t[np.rint(t) < end], atol=1e-6)
+    assert max(c.delays_samples.size for c in capped) == 8  # the channel that ended it
 
 
 @pytest.mark.parametrize("seed", range(4))
