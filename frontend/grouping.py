@@ -443,17 +443,18 @@ def _with_shared_pairs(
     own_strength = np.exp(np.sum(np.where(shared[:, None, :], 0.0, member_strength), axis=2)
                           / np.sum(~shared, axis=1)[:, None])
     # every shared peak fitted as the two echoes, the first of them early and then late
-    rows = [(p, int(ch), order) for p in range(len(pairs)) for ch in np.flatnonzero(shared[p]) for order in (0, 1)]
-    channels = np.array([ch for _, ch, _ in rows], dtype=np.int64)
-    peaks = np.array([index[pairs[p, 0], ch] for p, ch, _ in rows], dtype=np.int64)
-    at = np.array([times[pairs[p, 0], ch] for p, ch, _ in rows])
+    # (a row for each shared channel of each pair in turn, and each order: pair by pair)
+    pair_of, channel_of = np.nonzero(shared)
+    channels = np.repeat(channel_of, 2)
+    peaks = np.repeat(index[pairs[pair_of, 0], channel_of], 2)
+    at = np.repeat(times[pairs[pair_of, 0], channel_of], 2)
     arrivals = at[:, None] + np.array([-SHARED_OFFSET_SAMPLES, SHARED_OFFSET_SAMPLES])[None, :]
-    amplitudes = np.array([own_strength[p][::1 if order == 0 else -1] for p, _, order in rows]) / at[:, None]
+    amplitudes = own_strength[np.repeat(pair_of, 2)]
+    amplitudes[1::2] = amplitudes[1::2, ::-1]  # the first echo the later
+    amplitudes /= at[:, None]
     resolved, spread, misfit = merged_check(channels, peaks, arrivals, np.full(arrivals.shape, SHARED_SIGMA_SAMPLES), amplitudes)
-    # rows come pair by pair, each shared channel's two orders together
-    fits = np.arange(len(rows)).reshape(-1, 2)
-    best = _best_ways(times[pairs], sigmas[pairs], shared, np.split(fits, np.cumsum(np.sum(shared, axis=1))[:-1]),
-                      resolved, spread, misfit, microphones, samples_per_metre, chi2_gate)
+    fits = np.arange(channels.size).reshape(-1, 2)
+    best = _best_ways(times[pairs], sigmas[pairs], shared, fits, resolved, spread, misfit, microphones, samples_per_metre, chi2_gate)
     accepted, members, used = [], [], held.copy()
     for p in np.argsort([np.inf if way is None else way[0] for way in best]):
         if best[p] is None:
@@ -472,49 +473,46 @@ def _with_shared_pairs(
 
 
 def _best_ways(
-    times: NDArray[np.float64], sigmas: NDArray[np.float64], shared: NDArray[np.bool_], fits: list[NDArray[np.int64]],
+    times: NDArray[np.float64], sigmas: NDArray[np.float64], shared: NDArray[np.bool_], fits: NDArray[np.int64],
     resolved: NDArray[np.float64], spread: NDArray[np.float64], misfit: NDArray[np.float64], microphones: NDArray[np.float64],
     samples_per_metre: float, chi2_gate: float,
 ) -> list[tuple[float, NDArray[np.float64], Located, NDArray[np.bool_]] | None]:
     """For each pair p of echoes (`times` and `sigmas` (P, 2, M)), of the ways to hand each
-    `shared` channel's two resolved arrivals to its two echoes (`fits[p]`, a row for each
-    shared channel: the rows of `resolved`, `spread` and `misfit` that fitted the first echo
-    the earlier, then the later), the one whose two groups fit the ranges best: its total
-    chi-square, both groups' times (2, M) and where they are, and `shared[p]`; None unless
-    both pass the gate and every other way fits worse by SHARED_MARGIN_CHI2. All ways of all
-    pairs are located at once."""
-    ways_times, ways_sigmas, worst = [], [], []
-    for p, rows in enumerate(fits):
-        channels = np.flatnonzero(shared[p])
-        later = (np.arange(2**channels.size)[:, None] >> np.arange(channels.size)[None, :]) & 1  # (ways, shared): 0, the first's the earlier
-        row = rows[np.arange(channels.size)[None, :], later]
-        both, both_sigma = np.repeat(times[p][None], len(later), axis=0), np.repeat(sigmas[p][None], len(later), axis=0)
-        first = later == 0
-        both[:, 0, channels] = np.where(first, resolved[row, 0], resolved[row, 1])
-        both[:, 1, channels] = np.where(first, resolved[row, 1], resolved[row, 0])
-        both_sigma[:, 0, channels] = np.where(first, spread[row, 0], spread[row, 1])
-        both_sigma[:, 1, channels] = np.where(first, spread[row, 1], spread[row, 0])
-        ways_times.append(both)
-        ways_sigmas.append(both_sigma)
-        worst.append(np.max(misfit[row], axis=1))
-    n_channels = shared.shape[1]
-    located = locate(np.concatenate(ways_times).reshape(-1, n_channels) / samples_per_metre, microphones,
-                     np.concatenate(ways_sigmas).reshape(-1, n_channels) / samples_per_metre)
-    best: list[tuple[float, NDArray[np.float64], Located, NDArray[np.bool_]] | None] = []
-    first_row = 0  # of the pair's ways' groups, two a way
-    for p, (both, pair_worst) in enumerate(zip(ways_times, worst)):
-        n_ways = len(both)
-        chi2 = located.chi2[first_row : first_row + 2 * n_ways].reshape(n_ways, 2)
-        total = np.where(pair_worst <= 1.0, chi2.sum(axis=1), np.inf)
-        ranked = np.argsort(total)
-        w = int(ranked[0])
-        if np.all(chi2[w] <= chi2_gate) and total[ranked[1]] >= total[w] + SHARED_MARGIN_CHI2:
-            kept = slice(first_row + 2 * w, first_row + 2 * w + 2)
-            best.append((float(total[w]), both[w], Located(located.positions[kept], located.covariances[kept], located.chi2[kept]),
-                         shared[p]))
-        else:
-            best.append(None)
-        first_row += 2 * n_ways
+    `shared` channel's two resolved arrivals to its two echoes (`fits`, a row for each shared
+    channel of each pair in turn: the rows of `resolved`, `spread` and `misfit` that fitted the
+    first echo the earlier, then the later), the one whose two groups fit the ranges best: its
+    total chi-square, both groups' times (2, M) and where they are, and `shared[p]`; None
+    unless both pass the gate and every other way fits worse by SHARED_MARGIN_CHI2. The pairs
+    sharing as many channels are taken together, all their ways located at once."""
+    n_pairs, n_channels = shared.shape
+    counts = np.sum(shared, axis=1)
+    first_fit = np.cumsum(counts) - counts
+    best: list[tuple[float, NDArray[np.float64], Located, NDArray[np.bool_]] | None] = [None] * n_pairs
+    for count in np.unique(counts):
+        these = np.flatnonzero(counts == count)
+        channels = np.nonzero(shared[these])[1].reshape(these.size, count)
+        later = (np.arange(2**count)[:, None] >> np.arange(count)[None, :]) & 1  # (ways, shared): 0, the first's the earlier
+        rows = fits[first_fit[these][:, None, None] + np.arange(count)[None, None, :], later[None, :, :]]  # (pairs, ways, shared)
+        pair, way, channel = np.arange(these.size)[:, None, None], np.arange(len(later))[None, :, None], channels[:, None, :]
+        first = (later == 0)[None, :, :]
+        both = np.repeat(times[these][:, None], len(later), axis=1)  # (pairs, ways, 2, M)
+        both_sigma = np.repeat(sigmas[these][:, None], len(later), axis=1)
+        both[pair, way, 0, channel] = np.where(first, resolved[rows, 0], resolved[rows, 1])
+        both[pair, way, 1, channel] = np.where(first, resolved[rows, 1], resolved[rows, 0])
+        both_sigma[pair, way, 0, channel] = np.where(first, spread[rows, 0], spread[rows, 1])
+        both_sigma[pair, way, 1, channel] = np.where(first, spread[rows, 1], spread[rows, 0])
+        located = locate(both.reshape(-1, n_channels) / samples_per_metre, microphones,
+                         both_sigma.reshape(-1, n_channels) / samples_per_metre)
+        chi2 = located.chi2.reshape(these.size, len(later), 2)
+        total = np.where(np.max(misfit[rows], axis=2) <= 1.0, chi2.sum(axis=2), np.inf)
+        ranked = np.argsort(total, axis=1)
+        w, runner_up = ranked[:, 0], ranked[:, 1]
+        picked = np.arange(these.size)
+        passing = np.all(chi2[picked, w] <= chi2_gate, axis=1) & (total[picked, runner_up] >= total[picked, w] + SHARED_MARGIN_CHI2)
+        for i in np.flatnonzero(passing):
+            kept = slice(2 * (i * len(later) + w[i]), 2 * (i * len(later) + w[i]) + 2)
+            best[these[i]] = (float(total[i, w[i]]), both[i, w[i]],
+                              Located(located.positions[kept], located.covariances[kept], located.chi2[kept]), shared[these[i]])
     return best
 
 

@@ -486,9 +486,11 @@ def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
     n = samples.size
     best, best_sigma, best_fit, best_total = prior.copy(), np.full(2, np.inf), np.full(2, np.inf), np.inf
     information, gradient, inverse = np.zeros((4, 4)), np.zeros(4), np.zeros((4, 4))
-    row = np.zeros(4)
+    row, lower, scratch = np.zeros(4), np.zeros((4, 4)), np.zeros(4)
     values, slopes = np.empty((2, n)), np.empty((2, n))
     for s in range(starts.shape[0]):
+        if _started_before(starts, s):
+            continue  # (two mirrored starts coincide where the pulses are expected either side of the merged one)
         parameters = prior.copy()
         parameters[0], parameters[1] = starts[s, 0], starts[s, 1]
         data, priors = 0.0, 0.0
@@ -515,7 +517,7 @@ def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
                 priors += residual * residual
                 gradient[a] += residual / prior_sigma[a]
                 information[a, a] += 1.0 / prior_sigma[a] ** 2
-            _invert_spd(information, inverse)
+            _invert_spd(information, inverse, lower, scratch)
             if iteration == MERGED_ITERATIONS:
                 break
             for a in range(4):
@@ -533,11 +535,25 @@ def _fit_merged(samples, first, starts, prior, prior_sigma, noise, bandwidth):
     return best, best_sigma, best_fit
 
 
+#: Two starts of a merged pair's fit this close (samples) are one.
+SAME_START_SAMPLES = 1e-9
+
+
 @njit(cache=True)
-def _invert_spd(m, inverse):
-    """`inverse` := the inverse of the small symmetric positive definite matrix `m` (Cholesky)."""
+def _started_before(starts, s):
+    """Whether row s of `starts` is one of the earlier rows, to SAME_START_SAMPLES."""
+    for earlier in range(s):
+        if abs(starts[earlier, 0] - starts[s, 0]) <= SAME_START_SAMPLES and abs(starts[earlier, 1] - starts[s, 1]) <= SAME_START_SAMPLES:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _invert_spd(m, inverse, lower, y):
+    """`inverse` := the inverse of the small symmetric positive definite matrix `m` (Cholesky),
+    `lower` and `y` (as large as `m` and a row of it) the scratch space."""
     size = m.shape[0]
-    lower = np.zeros((size, size))
+    lower[:, :] = 0.0
     for i in range(size):
         for j in range(i + 1):
             total = m[i, j]
@@ -545,7 +561,6 @@ def _invert_spd(m, inverse):
                 total -= lower[i, p] * lower[j, p]
             lower[i, j] = np.sqrt(max(total, 1e-300)) if i == j else total / lower[j, j]
     for column in range(size):  # solve L L^T x = e_column
-        y = np.zeros(size)
         for i in range(size):
             total = 1.0 if i == column else 0.0
             for p in range(i):
