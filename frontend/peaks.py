@@ -291,7 +291,9 @@ def find_peaks_per_channel(
     taken out: `pulse`'s, the sinc's by default. With `diffuse_sigmas`, where a pulse's local
     floor is the room's diffuse tail (see `local_floor`), arrivals hidden beside it are looked
     for only if it stands that many floors out (a reverberant tail is all bent pulses, and its
-    weak ones are not heard).
+    weak ones are not heard). With `max_peaks`, past sample `full_end` the search ends before
+    any row's next peak once one holds that many (`search_end`; the detection threshold's
+    peaks counted): a dense reverberant tail beyond `full_end` is not fitted.
     """
     h = np.atleast_2d(np.asarray(rirs, dtype=np.float64))
     if not np.all(np.isfinite(h)):

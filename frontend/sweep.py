@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.fft import irfft, next_fast_len, rfft
 from scipy.signal import fftconvolve
 
 from frontend.errors import AcousticSlamError
@@ -73,8 +74,12 @@ def deconvolve_sweep(recording: ArrayLike, sweep: Sweep, rir_samples: int) -> ND
     n = sweep.signal.size
     if y.shape[1] < n:
         raise AcousticSlamError(f"a sweep recording must hold the whole sweep ({n} samples), got {y.shape[1]}")
-    full = fftconvolve(y, sweep.inverse[None, :], axes=1)
+    # output sample n - 1 + j draws on recorded samples j .. n - 1 + j alone: a circular
+    # convolution as long as the samples kept holds them without wrapping round
+    available = min(rir_samples, y.shape[1])
+    kept = n - 1 + available
+    size = next_fast_len(kept, real=True)
+    spectrum = rfft(y[:, :kept], size, axis=1) * rfft(sweep.inverse, size)[None, :]
     out = np.zeros((y.shape[0], rir_samples))
-    available = min(rir_samples, full.shape[1] - (n - 1))
-    out[:, :available] = full[:, n - 1 : n - 1 + available]
+    out[:, :available] = irfft(spectrum, size, axis=1)[:, n - 1 : kept]
     return out

@@ -30,6 +30,21 @@ def test_the_sweep_deconvolves_a_sparse_response():
     assert np.max(np.abs(responses[far])) < 0.03
 
 
+def test_the_sweeps_deconvolution_is_the_recording_through_its_inverse_filter():
+    """The response is the recording's full linear convolution with the inverse filter from
+    sample N - 1 on, whatever the recording's length beyond the sweep and the response asked."""
+    sweep = exponential_sweep(50.0, 20000.0, 0.2, FS)
+    n = sweep.signal.size
+    rng = np.random.default_rng(2)
+    for extra, samples in ((0, 500), (3000, 1000), (200, 4000)):
+        recording = rng.normal(size=(2, n + extra))
+        full = np.stack([np.convolve(row, sweep.inverse) for row in recording])
+        expected = np.zeros((2, samples))
+        kept = min(samples, recording.shape[1])
+        expected[:, :kept] = full[:, n - 1 : n - 1 + kept]
+        np.testing.assert_allclose(deconvolve_sweep(recording, sweep, samples), expected, atol=1e-9 * np.abs(full).max())
+
+
 def test_distortion_stays_out_of_the_sweeps_response_and_spikes_the_mls():
     """One arrival at sample 600 through a distorting loudspeaker: the sweep's harmonics come
     out before its linear response, so the kept response is clean up to the arrival; the MLS
