@@ -151,14 +151,18 @@ def _with_heard(pose, walls, extents, heard) -> _Walls:
     """The mapped walls and those just heard, each heard one a segment at its point nearest
     the robot (widened, as every heard extent is, by SEGMENT_MARGIN_M)."""
     rows = walls.reshape(-1, 4)
-    feet = pose[:3][None, :] - (heard[:, :3] @ pose[:3] + heard[:, 3])[:, None] * heard[:, :3]
-    ends = np.repeat(feet[:, None, :], 2, axis=1)
+    ends = np.repeat(_feet(pose, heard)[:, None, :], 2, axis=1)
     if extents is None or not len(extents):
         # the mapped walls without extents are whole planes: ends far along each
         along = np.column_stack([-rows[:, 1], rows[:, 0], np.zeros(len(rows))])
-        foot = pose[:3][None, :] - (rows[:, :3] @ pose[:3] + rows[:, 3])[:, None] * rows[:, :3]
+        foot = _feet(pose, rows)
         extents = np.stack([foot - 1e6 * along, foot + 1e6 * along], axis=1)
     return _Walls.of(pose, np.vstack([rows, heard]), np.concatenate([np.asarray(extents).reshape(-1, 2, 3), ends]))
+
+
+def _feet(pose: NDArray[np.float64], planes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The robot's foot (3,) on each of `planes` (rows nx, ny, nz, d): its nearest point there."""
+    return pose[:3][None, :] - (planes[:, :3] @ pose[:3] + planes[:, 3])[:, None] * planes[:, :3]
 
 
 def _follow(pose: NDArray[np.float64], view: _Walls, settings: PlannerSettings) -> tuple[float, float]:
