@@ -237,18 +237,25 @@ def _plain(value: Any) -> Any:
     return value
 
 
+#: TOML has no null: this string unsets an optional key (JSON's `null` does too).
+UNSET = "none"
+
+
 def to_toml(settings: Settings | None = None) -> str:
     """The tree as commented TOML: each key with its meaning and unit above it. An unset
-    optional value is written commented out."""
+    optional value is written commented out; a set one that may be unset says how."""
     settings = settings or Settings()
     lines = ["# acoustic-slam settings: pass a file with any part of this to --config.", ""]
     for section_field in fields(settings):
         section = getattr(settings, section_field.name)
         lines.append(f"[{section_field.name}]")
+        kinds = typing.get_type_hints(type(section))
         for f in fields(section):
             flag = f.metadata.get("flag")
-            lines.append(f"# {f.metadata.get('doc', '')}" + (f" (flag {flag})" if flag else ""))
             value = getattr(section, f.name)
+            optional = type(None) in typing.get_args(kinds[f.name])
+            lines.append(f"# {f.metadata.get('doc', '')}" + (f" (flag {flag})" if flag else "")
+                         + (f' ("{UNSET}" unsets it)' if optional and value is not None else ""))
             lines.append(f"# {f.name} =" if value is None else f"{f.name} = {_toml_value(_plain(value))}")
         lines.append("")
     return "\n".join(lines)
@@ -342,7 +349,7 @@ def _convert(value: Any, kind: Any, key: str) -> Any:
     """A TOML or JSON value as the field type `kind`, or a one-line error naming `key`."""
     origin, arguments = typing.get_origin(kind), typing.get_args(kind)
     if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in arguments:
+        if type(None) in arguments and (value is None or value == UNSET):
             return None
         (kind,) = [a for a in arguments if a is not type(None)]
         return _convert(value, kind, key)

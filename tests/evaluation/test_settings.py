@@ -75,6 +75,23 @@ def test_a_bad_file_is_one_line_naming_the_key_and_exit_status_2(tmp_path, capsy
     assert not (tmp_path / "never").exists()
 
 
+def test_none_unsets_an_optional_key_whose_default_is_set(tmp_path, capsys):
+    # TOML has no null; the printed tree says which keys "none" unsets
+    assert Settings().frontend.max_peaks is not None and Settings().frontend.equalize_misfit is not None
+    assert main(["config"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert '("none" unsets it)' in lines[lines.index(f"max_peaks = {Settings().frontend.max_peaks}") - 1]
+    path = tmp_path / "mine.toml"
+    path.write_text('[frontend]\nmax_peaks = "none"\nequalize_misfit = "none"\n')
+    settings = load_settings(path)
+    assert settings.frontend.max_peaks is None and settings.frontend.equalize_misfit is None
+    assert settings.scenario == Settings().scenario
+    # a key that cannot be unset still refuses it in one line
+    path.write_text('[scenario]\nsteps = "none"\n')
+    assert main(["explore", "--config", str(path), "--out", str(tmp_path / "never")]) == 2
+    assert "scenario.steps must be a whole number" in capsys.readouterr().err
+
+
 def test_a_missing_config_file_is_one_line(tmp_path, capsys):
     assert main(["explore", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path / "never")]) == 2
     assert "cannot read" in capsys.readouterr().err
