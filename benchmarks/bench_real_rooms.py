@@ -1,7 +1,8 @@
 """How the ears hear rooms that sound like rooms: random shoeboxes and poses, each heard by
 the built-in engine and by pyroomacoustics' hybrid engine (image sources to order 3 plus ray
-tracing, energy absorption 0.2, scattering 0.1, air absorption), broadband and through a
-300-8000 Hz transducer chain, one MLS-15 period at 30 dB.
+tracing, energy absorption 0.2, scattering 0.1, air absorption), broadband and through
+transducer chains (300-8000 Hz; 100-8000 and 20-16000 Hz, whose low edges ring longer), one
+MLS-15 period at 30 dB.
 
 Per world: the share of walls within 4 m heard as usable observations (first-order confidence
 at least the association's 0.5, within 5 degrees and 0.1 m of the wall), their offset and angle
@@ -89,6 +90,9 @@ WORLDS = {
     "hybrid, broadband": World(HYBRID),
     "hybrid, 300-8000 Hz": World(HYBRID, (300.0, 8000.0)),
     "hybrid, 300-8000 Hz, 5 ms latency": World(HYBRID, (300.0, 8000.0), latency_samples=220),
+    # chains whose low edge rings longer, or lies below what the direct sound's window can tell
+    "hybrid, 100-8000 Hz": World(HYBRID, (100.0, 8000.0)),
+    "hybrid, 20-16000 Hz": World(HYBRID, (20.0, 16000.0)),
     "built-in, 5 ms latency": World(BUILTIN, latency_samples=220),
     "built-in, 5 ms latency, not looked for": World(BUILTIN, latency_samples=220, frontend=FrontendSettings(max_latency_ms=0.0)),
     "built-in, microphones off by 1 mm": World(BUILTIN, microphone_error_m=1e-3),

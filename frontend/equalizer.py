@@ -15,16 +15,26 @@ ringing can be taken out (`Equalized.without_direct_ringing`).
 
 The direct sound is measured on a window of BEFORE_SAMPLES + AFTER_SAMPLES samples, which cannot
 tell the chain below one cycle over that window (689 Hz at 44.1 kHz). Where the chain has a low
-edge (a band-pass: the window's spectrum at 0 Hz below PASSBAND_FRACTION of its peak power),
-that edge rings for milliseconds, past the window: there the division restores what the window
-holds, not the chain, and the chain's slow ringing is left on every later arrival, the direct
-sound's far the strongest. Through such a chain the echoes are timed without that band
-(`Equalized.rirs`, the target tapered to zero below it: the band carries less than a
-thousandth of the pulse's timing information); the diffuse floor is measured with it added
-back (`Equalized.low_band`), as the threshold on that floor was set. A chain that passes the
-lowest frequencies (a loudspeaker's low-pass alone) keeps them: there they are the echoes' own,
-and taking them out costs walls (an exponential sweep through such a loudspeaker heard 80 % of
-them, and 76 % without that band).
+edge (a band-pass: `passes_lowest` tells, below), that edge rings for milliseconds, past the
+window: there the division restores what the window holds, not the chain, and the chain's slow
+ringing is left on every later arrival, the direct sound's far the strongest. Through such a
+chain the echoes are timed without that band (`Equalized.rirs`, the target tapered to zero below
+it: the band carries less than a thousandth of the pulse's timing information); the diffuse
+floor is measured with it added back (`Equalized.low_band`), as the threshold on that floor was
+set, but for what lies below one or two cycles over the floor's own window (`peaks.LOCAL_WINDOW`
+either side of an echo: 230 to 460 Hz, a raised cosine). That is no floor but a slow wander, the
+chain's ringing after the direct sound and after every strong echo, and it lifted the floors of
+the echoes near them: in `bench_real_rooms.py`'s hybrid rooms through a 100-8000 Hz chain, 43 %
+of the walls within 4 m were heard, with 2.0 usable observations a pose matching no wall
+(NUMBERS_NEW).
+
+A chain that passes the lowest frequencies (a loudspeaker's low-pass alone) keeps them: there
+they are the echoes' own, and taking them out costs walls (an exponential sweep through such a
+loudspeaker heard 80 % of them, and 76 % without that band). A chain has a low edge where the
+direct sound's window passes the lowest frequencies much less than its peak, or where the
+whole response passes them much less than the window does: an edge below 689 Hz (20 or 50
+Hz) passes the window's few samples nearly whole, but not the whole response, which holds the
+ringing that makes up the difference.
 """
 
 from __future__ import annotations
@@ -34,6 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 from numpy.typing import NDArray
+
+from frontend.peaks import LOCAL_WINDOW
 
 #: The direct sound is taken this many samples before and after its arrival, the end tapered.
 BEFORE_SAMPLES = 8
@@ -45,6 +57,14 @@ REGULARIZATION = 1e-2
 #: Below this frequency (cycles per sample: one cycle over the direct sound's window) the
 #: target of a chain with a low edge falls to zero as a raised cosine.
 RESOLVED_FREQUENCY = 1.0 / (BEFORE_SAMPLES + AFTER_SAMPLES)
+#: The lowest frequencies (cycles per sample; 21.5 Hz at 44.1 kHz): a chain passes them where
+#: the whole response holds at least LOWEST_PASSED of what the direct sound's window holds there.
+LOWEST_FREQUENCY = 1.0 / 2048
+LOWEST_PASSED = 0.3
+#: The low band added back for the floors rises from zero at 0 Hz to whole at this frequency
+#: (two cycles over the floor's window), as a raised cosine: half at one cycle over it. A
+#: sharp edge there would lay its own ringing over the whole response.
+FLOOR_FREQUENCY = 1.0 / LOCAL_WINDOW
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +139,7 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> E
     # the bins above are zero: irfft pads them
     gain = gain.astype(np.complex64)
     heard, alone = spectra[:, :passed] * gain, direct[:, :passed] * gain
-    if mean_power[0] >= PASSBAND_FRACTION * mean_power.max():  # no low edge: the window holds the chain's low band
+    if passes_lowest(spectra, direct, frequency, mean_power):  # no low edge: the window holds the chain's low band
         out = scipy.fft.irfft(np.concatenate([heard, alone]), n, axis=1).astype(np.float64)
         return Equalized(out[:m], bandwidth, out[m:], None, pulse)
     resolved = 0.5 - 0.5 * np.cos(np.pi * np.minimum(frequency[:passed] / RESOLVED_FREQUENCY, 1.0))
@@ -127,10 +147,29 @@ def equalize(rirs: NDArray[np.float64], direct_delays: NDArray[np.float64]) -> E
     heard[:, :low] *= resolved[:low]
     alone[:, :low] *= resolved[:low]
     out = scipy.fft.irfft(np.concatenate([heard, alone]), n, axis=1).astype(np.float64)
-    # the low band, but the direct sound's window's (its bins alone: the rest is zero)
-    left = (spectra[:, :low] - direct[:, :low]) * gain[:, :low] * (1.0 - resolved[:low])
+    # the low band from its slow wander up, but the direct sound's window's (its bins alone:
+    # the rest is zero)
+    floor_band = 0.5 - 0.5 * np.cos(np.pi * np.minimum(frequency[:low] / FLOOR_FREQUENCY, 1.0))
+    left = (spectra[:, :low] - direct[:, :low]) * gain[:, :low] * (1.0 - resolved[:low]) * floor_band
     low_band = scipy.fft.irfft(left, n, axis=1).astype(np.float64)
     return Equalized(out[:m], bandwidth, out[m:], low_band, pulse * resolved)
+
+
+def passes_lowest(spectra: NDArray[np.complex64], direct: NDArray[np.complex64], frequency: NDArray[np.floating],
+                  mean_power: NDArray[np.floating]) -> bool:
+    """Whether the chain passes the lowest frequencies, from the spectra of the whole
+    responses and of their direct sounds' windows (`frequency` their bins, cycles per sample;
+    `mean_power` the windows' power over the channels): the window's spectrum at 0 Hz is at
+    least PASSBAND_FRACTION of its peak power, and the whole response holds at least
+    LOWEST_PASSED of what the window holds below LOWEST_FREQUENCY (bin 0 left out: an MLS-15
+    passes 0 Hz some 180 times weaker than any other frequency, and its deconvolution's noise
+    is that much stronger there)."""
+    if mean_power[0] < PASSBAND_FRACTION * mean_power.max():
+        return False
+    lowest = slice(1, max(int(np.searchsorted(frequency, LOWEST_FREQUENCY)), 1))
+    if lowest.stop <= lowest.start:  # too short a response to tell: the window's test alone
+        return True
+    return bool(np.mean(np.abs(spectra[:, lowest])) >= LOWEST_PASSED * np.mean(np.abs(direct[:, lowest])))
 
 
 def aligned_delays(spectra: NDArray[np.complex128], delays: NDArray[np.float64], n: int) -> NDArray[np.float64]:

@@ -259,10 +259,11 @@ def test_floor_and_ceiling_a_pulse_width_apart_at_three_microphones_are_both_hea
     wide at 44.1 kHz), the fourth apart: each base microphone hears one peak, little stronger
     than either echo, since two band-limited pulses so far apart add up to far less than their
     sum. Where one pulse's fit to such a peak was bent, it is still taken for the two
-    (`grouping._shares_peaks_of_two`). In ten
-    random cases 18 of the 20 are heard usable, with 4 usable observations of no image source
-    up to order 3 (2 and 12 while the peak had to be as strong as the two together: a
-    robot driving at that height maps neither, and their echoes off other walls as walls)."""
+    (`grouping._shares_peaks_of_two`). In ten random cases all 20 are heard usable, and every
+    usable observation is of an image source up to order 3 (18, and 4 of none, while the floors
+    held the chain's slow ringing after the merged peak; 2 and 12 while the peak had to be as
+    strong as the two together: a robot driving at that height maps neither, and their echoes
+    off other walls as walls)."""
     def middle(rng, dims):
         return Pose(rng.uniform(1.5, dims[0] - 1.5), rng.uniform(1.5, dims[1] - 1.5), dims[2] / 2 + rng.uniform(-0.01, 0.01),
                     rng.uniform(-np.pi, np.pi))

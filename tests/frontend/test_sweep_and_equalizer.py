@@ -166,16 +166,50 @@ def test_a_chain_without_a_low_edge_keeps_its_low_band():
     """A loudspeaker's first-order low-pass (4 kHz) passes the lowest frequencies, which are
     then the echoes' own and do not ring past the direct sound's window: kept (taking them out
     cost an exponential sweep through such a loudspeaker 80 -> 76 % of the walls heard in
-    `bench_real_rooms.py 30 1`). Through a 300-8000 Hz band-pass they are taken out."""
+    `bench_real_rooms.py 30 1`). Through a band-pass they are taken out, whatever its low edge:
+    kept, a 50 Hz edge's ringing cost the hybrid rooms 92 -> 80 % of the walls."""
     n = 4096
     delays = DEFAULT_ARRAY.direct_distances_m * FS / 343.0 + 30.0
     frequency = np.fft.rfftfreq(n, 1.0 / FS)
     arrivals = render_rirs(delays[:, None], np.ones((4, 1)), n, Pulse.SINC)
     low_passed = np.fft.irfft(np.fft.rfft(arrivals, axis=1) / (1.0 + 1j * frequency / 4000.0), n, axis=1)
-    band_passed = transducer_band(arrivals, FS, (300.0, 8000.0))
-    for heard, kept in ((low_passed, True), (band_passed, False)):
+    # a chain's edge below what the window can tell (689 Hz) passes the window's few samples
+    # whole at 0 Hz; the whole response shows the edge
+    band_passed = [transducer_band(arrivals, FS, band) for band in ((300.0, 8000.0), (50.0, 8000.0), (20.0, 16000.0))]
+    for heard, kept in ((low_passed, True), *((b, False) for b in band_passed)):
         result = equalize(heard, measure_direct_sound(heard, DEFAULT_ARRAY, FS, 343.0, 300).delays_samples)
         assert (result.low_band is None) == kept
         spectrum = np.abs(np.fft.rfft(result.direct, axis=1)).mean(axis=0)
         low = spectrum[frequency < 150.0].mean() / spectrum.max()
         assert (low > 0.5) if kept else (low < 0.05)
+
+
+@pytest.mark.parametrize("band", [(100.0, 8000.0), (300.0, 8000.0)])
+def test_the_chains_slow_ringing_does_not_lift_the_floor_of_the_near_walls(band):
+    """Poses 1 to 2 m from three walls of a reverberant box (reflection 0.9, image order 2),
+    heard through a band-pass. The floors are measured with the band the echoes are timed
+    without added back, but for what lies below one cycle over the floor's window: through
+    100-8000 Hz that part is the chain's ringing after the direct sound and the near echoes,
+    and with it 3 of 32 near walls were heard, with 28 usable observations matching no wall."""
+    room = ShoeboxRoom((6.0, 5.0, 3.0), 0.9)
+    rng = np.random.default_rng(0)
+    near = heard = false = 0
+    for _ in range(6):
+        pose = Pose(*rng.uniform((1.0, 1.0, 1.0), (2.0, 2.0, 1.6)), rng.uniform(-np.pi, np.pi))
+        body = transducers(pose, DEFAULT_ARRAY)
+        rirs = BuiltinEngine(room, 2, pulse=Pulse.SINC).rirs(body.source, body.microphones, FS, 343.0, 16384, rng)
+        h = transducer_band(rirs, FS, band)
+        h += rng.normal(0.0, 1e-4 * np.abs(h).max(), h.shape)
+        normals, distances = room.planes[:, :3] @ pose.rotation, room.planes[:, :3] @ pose.position + room.planes[:, 3]
+        found = set()
+        for o in observe_walls(h, FS):
+            if o.first_order_confidence < 0.5:
+                continue
+            wall = int(np.argmax(normals @ o.normal))
+            if normals[wall] @ o.normal > np.cos(np.radians(1.0)) and abs(o.offset_m - distances[wall]) < 0.01:
+                found.add(wall)
+            else:
+                false += 1
+        within = {w for w in range(6) if distances[w] <= 2.0}
+        near, heard = near + len(within), heard + len(within & found)
+    assert heard >= 0.9 * near and false <= 3, (heard, near, false)
