@@ -24,9 +24,9 @@ floor is measured with it added back (`Equalized.low_band`), as the threshold on
 set, but for what lies below one or two cycles over the floor's own window (`peaks.LOCAL_WINDOW`
 either side of an echo: 230 to 460 Hz, a raised cosine). That is no floor but a slow wander, the
 chain's ringing after the direct sound and after every strong echo, and it lifted the floors of
-the echoes near them: in `bench_real_rooms.py`'s hybrid rooms through a 100-8000 Hz chain, 43 %
-of the walls within 4 m were heard, with 2.0 usable observations a pose matching no wall
-(NUMBERS_NEW).
+the echoes near them: in `bench_real_rooms.py`'s hybrid rooms through a 100-8000 Hz chain (13
+seeds) 42.7 % of the walls within 4 m were heard, with 1.95 usable observations a pose matching
+no wall; without it 91.7 % and 0.13, as through 300-8000 Hz.
 
 A chain that passes the lowest frequencies (a loudspeaker's low-pass alone) keeps them: there
 they are the echoes' own, and taking them out costs walls (an exponential sweep through such a
