@@ -8,8 +8,9 @@ frontend's covariance lives); otherwise, unless known planes explain its echo as
 higher-order image, it joins the nearest tentative plane inside the gate or starts one. A
 tentative plane is confirmed once sightings from `confirmations` distinct poses agree on it
 and most of them are not images of planes known since, unless it nearly coincides with a
-confirmed plane (a wall seen from a drifted pose is that wall, not a second landmark); one
-not seen for `tentative_steps` steps is dropped. A second-order image's plane turns and
+confirmed plane: a wall seen from a drifted pose, or heard truer than it was first mapped, is
+that wall, not a second landmark, and its sightings join it. One not seen for
+`tentative_steps` steps is dropped. A second-order image's plane turns and
 shifts as the robot moves, so it never collects consistent sightings. A confirmed plane most
 of whose latest echoes turn out to be images of the other confirmed planes is retired
 (`retire`).
@@ -131,10 +132,15 @@ class Promotion:
 @dataclass(frozen=True)
 class StepAssociation:
     """What a step's observations did: planes confirmed, then sightings that joined confirmed
-    planes (those just confirmed included), in the order of the observations."""
+    planes (those just confirmed included), in the order of the observations; then the
+    sightings of tentative planes found to be confirmed ones, which join them (a wall seen
+    from a drifted pose, or heard truer than it was first mapped), those of earlier poses
+    included: they missed the plane's gate, and only an estimator that weighs them robustly
+    should take them."""
 
     promoted: tuple[Promotion, ...]
     joined: tuple[tuple[int, Sighting], ...]
+    merged: tuple[tuple[int, Sighting], ...] = ()
 
 
 @dataclass
@@ -229,6 +235,7 @@ class AssociationPolicy:
         used = [o for o in observations if o.first_order_confidence >= s.min_confidence]
         promoted: list[Promotion] = []
         joined: list[tuple[int, Sighting]] = []
+        merged: list[tuple[int, Sighting]] = []
         known = {key: np.asarray(planes[key], dtype=np.float64) for key in self._landmarks}
         sightings = self._sightings(pose, used)
         nearest: list[int | None] = []  # the confirmed plane each sighting joins, from `first` on
@@ -247,12 +254,17 @@ class AssociationPolicy:
                 joined.append((key, sighting))
                 continue
             promotion = self._join_tentative(sighting, pose, known)
-            if promotion is not None:
+            if isinstance(promotion, Promotion):
                 promoted.append(promotion)
                 known[promotion.landmark] = promotion.plane
                 nearest = nearest[: i - first + 1]  # the rest again, against the new map
+            elif promotion is not None:  # a confirmed plane after all
+                key, gathered = promotion
+                for x in gathered:
+                    self._landmarks[key].add(x, s.retire_sample)
+                merged.extend((key, x) for x in gathered)
         self._tentative = [t for t in self._tentative if pose.index - t.last_step <= s.tentative_steps]
-        return StepAssociation(tuple(promoted), tuple(joined))
+        return StepAssociation(tuple(promoted), tuple(joined), tuple(merged))
 
     def _sightings(self, pose: PoseEstimate, observations: Sequence[WallObservation]) -> list[Sighting]:
         """The observations as sightings: the plane each shows in the world, its image source
@@ -287,10 +299,13 @@ class AssociationPolicy:
             (s.floor_normal_sigma_rad, s.floor_offset_sigma_m), (s.landmark_normal_sigma_rad, s.landmark_offset_sigma_m),
         )
 
-    def _join_tentative(self, sighting: Sighting, pose: PoseEstimate, known: Mapping[int, NDArray[np.float64]]) -> Promotion | None:
+    def _join_tentative(
+        self, sighting: Sighting, pose: PoseEstimate, known: Mapping[int, NDArray[np.float64]]
+    ) -> Promotion | tuple[int, list[Sighting]] | None:
         """File an echo no confirmed plane takes: nothing if known planes explain it, else with
         the nearest tentative plane inside the gate, or as a new one. A Promotion if that
-        confirmed a plane."""
+        confirmed a plane; the confirmed plane and the tentative's sightings if that showed
+        the tentative to be a confirmed plane."""
         s = self.settings
         confirmed = np.array(list(known.values())).reshape(-1, 4)
         if self._explained(sighting, sighting.world_plane, confirmed, pose.translation):
@@ -308,8 +323,11 @@ class AssociationPolicy:
         # a phantom after all if most of its echoes are images of planes known since
         explained = sum(self._explained(x, tentative.plane, confirmed, pose.translation, tentative) for x in tentative.sightings)
         self._tentative.remove(tentative)
-        if explained >= s.retire_fraction * len(tentative.sightings) or self._duplicate(tentative, confirmed):
+        if explained >= s.retire_fraction * len(tentative.sightings):
             return None
+        same = self._duplicate(tentative, confirmed)
+        if same is not None:
+            return list(known)[same], tentative.sightings
         key = self._next
         self._next += 1
         landmark = self._landmarks[key] = _Landmark()
@@ -325,14 +343,16 @@ class AssociationPolicy:
         tentative = np.array([t.plane for t in self._tentative if t is not exclude and len(t.sightings) > 1]).reshape(-1, 4)
         return explained_by_map(sighting.virtual_source, sighting.source, sighting.tolerance_m, confirmed, tentative, position, plane)
 
-    def _duplicate(self, tentative: _Tentative, confirmed: NDArray[np.float64]) -> bool:
-        """Whether a confirmed plane faces the way the tentative one does and passes through its
-        sightings' wall points (within `duplicate_deg` and `duplicate_m`)."""
+    def _duplicate(self, tentative: _Tentative, confirmed: NDArray[np.float64]) -> int | None:
+        """The row of the confirmed plane nearest the tentative one's sightings' wall points of
+        those facing its way and passing through them (within `duplicate_deg` and
+        `duplicate_m`), or None."""
         s = self.settings
         same_facing = confirmed[:, :3] @ tentative.plane[:3] >= np.cos(np.deg2rad(s.duplicate_deg))
         points = np.array([x.world_point for x in tentative.sightings])
         distance = np.median(np.abs(points @ confirmed[:, :3].T + confirmed[:, 3]), axis=0)
-        return bool(np.any(same_facing & (distance <= s.duplicate_m)))
+        distance[~same_facing] = np.inf
+        return int(np.argmin(distance)) if distance.size and distance.min() <= s.duplicate_m else None
 
     def _distinct_poses(self, sightings: Sequence[Sighting]) -> int:
         """How many sightings come from poses that differ from each other by the baseline (on

@@ -141,6 +141,7 @@ class EkfBackend:
         step = self._policy.associate(self._pose_estimate(), vertical, self._wall_rows())
         for promotion in step.promoted:
             self._augment(promotion.landmark, promotion.sightings)
+        # not step.merged: a filter holds no earlier pose, and its Gaussian update no robust loss
         for key, sighting in step.joined:
             self._update(self._walls.index(key), sighting)
         if self._step % self._policy.settings.retire_every_steps == 0:

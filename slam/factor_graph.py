@@ -137,7 +137,8 @@ class FactorGraphBackend:
         step = self._policy.associate(estimate, observations, self._plane_rows())
         for promotion in step.promoted:
             self._add_landmark(batch, promotion.landmark, promotion.plane, promotion.sightings)
-        self._add_plane_factors(batch, step.joined)
+        oldest = self._solver.smoothed_since(self._step)  # a pose the smoother let go of takes no factor
+        self._add_plane_factors(batch, step.joined + tuple(m for m in step.merged if m[1].pose_index >= oldest))
         new_indices = self._solver.update(batch.graph, batch.values, self._kept(), self._step)
         for owner, index in zip(batch.owners, new_indices):
             if owner is not None:

@@ -1,5 +1,6 @@
 """Association (phantoms rejected, floor and ceiling told apart) and the planner's safety."""
 
+import dataclasses
 import itertools
 
 import gtsam
@@ -463,6 +464,37 @@ def test_a_plane_nearly_on_a_confirmed_wall_is_that_wall_not_a_second(backend_na
     walls = backend.walls()
     assert walls.shape[0] == landmarks
     np.testing.assert_allclose(walls[np.argmin(np.abs(walls[:, 3]))], south, atol=1e-5)
+
+
+def test_a_wall_first_mapped_bent_is_brought_back_by_the_sightings_along_it():
+    """The start listens and the first two moves hear the wall y = 0 turned 3 degrees about
+    the point they face (an echo bent by a neighbour at every one of them), so it is mapped so.
+    Heard true from 32 poses to and fro along it, those sightings miss its gate and gather as
+    a tentative plane through its points: they are that wall, and join it. It comes back
+    within 0.5 degrees (it stayed at 3 while such sightings were dropped: a bench room's wall
+    was mapped 54 mm off that way)."""
+    south, east = np.array([0.0, 1.0, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0, 8.0])
+    north, floor = np.array([0.0, -1.0, 0.0, 6.0]), np.array([0.0, 0.0, 1.0, 0.0])
+    tilt = np.deg2rad(3.0)
+    normal = np.array([-np.sin(tilt), np.cos(tilt), 0.0])
+    bent = np.append(normal, -normal @ [1.5, 0.0, 0.0])
+
+    def heard(plane, pose):  # a direction known to some 0.5 degrees, an offset to 0.3 mm
+        return dataclasses.replace(_observation(plane, pose), covariance=np.diag([0.013, 0.0003, 0.013]) ** 2)
+
+    backend = FactorGraphBackend((1.5, 1.5, 1.2, 0.0))
+    x, start_listens, bent_moves = 1.5, 20, 2
+    for k in range(start_listens + bent_moves + 32):
+        forward = 0.0 if k < start_listens else (0.2 if (k - start_listens) % 16 < 8 else -0.2)
+        x += forward
+        pose = Pose(x, 1.5, 1.2, 0.0)
+        wall = bent if k < start_listens + bent_moves else south
+        backend.update(None if k == 0 else PlanarMotion(forward, 0.0, 0.0), [heard(p, pose) for p in (wall, east, north, floor)])
+    walls = backend.walls()
+    facing = walls[walls[:, :3] @ south[:3] > np.cos(np.deg2rad(10.0))]
+    assert facing.shape[0] == 1  # not a second landmark
+    assert np.degrees(np.arccos(facing[0, :3] @ south[:3])) < 0.5
+    assert abs(facing[0, :3] @ [1.5, 0.0, 0.0] + facing[0, 3]) < 0.01
 
 
 def test_the_ekf_measurement_jacobian_against_central_differences():
