@@ -47,22 +47,41 @@ def random_polygon(rng: np.random.Generator) -> tuple[np.ndarray, float]:
             return hull - hull.min(axis=0) + 0.5, float(rng.uniform(2.5, 4.0))
 
 
-def random_scenario(rng: np.random.Generator, index: int, kind: str, band: tuple[float, float] | None) -> Scenario:
+def random_room(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, float]:
+    """A floor plan of `kind` (counter-clockwise corners) and a height."""
     if kind == "polygon":
-        corners, height = random_polygon(rng)
-    else:
-        (length, width), height = rng.uniform((4.0, 3.0), (10.0, 8.0)), float(rng.uniform(2.5, 4.0))
-        corners = np.array([(0.0, 0.0), (length, 0.0), (length, width), (0.0, width)])
+        return random_polygon(rng)
+    (length, width), height = rng.uniform((4.0, 3.0), (10.0, 8.0)), float(rng.uniform(2.5, 4.0))
+    return np.array([(0.0, 0.0), (length, 0.0), (length, width), (0.0, width)]), height
+
+
+def random_start(rng: np.random.Generator, corners: np.ndarray, height: float) -> tuple[tuple[float, float, float], float] | None:
+    """A start at least 1.2 m from every wall, and a heading (degrees); None if 10 000 tries
+    find no such place (a room too narrow)."""
     room = PolygonRoom(corners, height)
-    while True:
+    for _ in range(10_000):
         xy = rng.uniform(corners.min(axis=0), corners.max(axis=0))
         if room.fits(xy, 1.2):
-            break
-    start = (float(xy[0]), float(xy[1]), float(rng.uniform(0.6, min(2.0, height - 0.6))))
+            start = (float(xy[0]), float(xy[1]), float(rng.uniform(0.6, min(2.0, height - 0.6))))
+            return start, float(rng.uniform(-180, 180))
+    return None
+
+
+def random_room_and_start(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, float, tuple[float, float, float], float]:
+    """A room of `kind` with a start in it: corners, height, start, heading (degrees)."""
+    while True:
+        corners, height = random_room(rng, kind)
+        drawn = random_start(rng, corners, height)
+        if drawn is not None:
+            return corners, height, *drawn
+
+
+def random_scenario(rng: np.random.Generator, index: int, kind: str, band: tuple[float, float] | None) -> Scenario:
+    corners, height, start, heading_deg = random_room_and_start(rng, kind)
     shape = (dict(room_polygon=tuple((float(x), float(y)) for x, y in corners.round(3)), height=round(height, 3)) if kind == "polygon"
              else dict(room=(round(float(corners[2, 0]), 3), round(float(corners[2, 1]), 3), round(height, 3))))
     return Scenario(engine=Engine.PYROOMACOUSTICS, **shape, start=tuple(round(v, 3) for v in start),
-                    heading_deg=float(rng.uniform(-180, 180)), steps=STEPS, odometry_noise=(0.02, 2.0), snr_db=30.0,
+                    heading_deg=heading_deg, steps=STEPS, odometry_noise=(0.02, 2.0), snr_db=30.0,
                     absorption=0.2, scattering=0.1, transducer_band=band, backend="factor-graph", seed=index)
 
 

@@ -15,7 +15,6 @@ sqrt(sum of squared errors) / N, the RMS divided by sqrt(N), comparable with its
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -51,7 +50,7 @@ def appendix_settings(timesteps: int, excitation: Excitation) -> Settings:
     scenario = Scenario(start=START, heading_deg=0.0, steps=timesteps - 1, excitation=excitation,
                         backend=BackendSelection.FACTOR_GRAPH)
     return Settings(scenario=scenario, frontend=FrontendSettings(method=FrontendMethod.DEFAULT),
-                    planner=dataclasses.replace(THESIS_APPENDIX, start_listens=0))
+                    planner=THESIS_APPENDIX)
 
 
 def default_mapping(timesteps: int, excitation: Excitation, progress: Callable[[int], None] | None = None) -> dict[str, Any]:

@@ -5,7 +5,11 @@ It keeps the wall on its right at 1.5 m with a proportional gain Kp = 0.1, drive
 from the backend's current map (vertical planes only), steers along the followed wall's
 direction and turns by the angle to the next wall, so rooms that are not rectangles work
 too. A wall more than 3 m to the right is not followed: the robot keeps its heading until a
-wall ahead turns it. It keeps 0.5 m from every wall: it never commands a move that would bring
+wall ahead turns it. At a corner sharper than a right angle it does not turn there: it goes
+on into the corner, to 0.65 m from both walls, and turns there, because a short wall can cut
+such a corner off where the robot turning 1.5 m from both walls is never in front of it, and
+a wall is heard only from in front of it (the perpendicular from the robot must meet it). It
+keeps 0.5 m from every wall: it never commands a move that would bring
 it within 0.6 m of a mapped one (the extra 0.1 m is for the move's and the map's own errors),
 nor of one heard at its pose that the map does not hold yet; with no wall known it creeps
 forward, and when a move falls short (the odometry says so: a bump into something unmapped)
@@ -25,7 +29,8 @@ from frontend.settings import check_bounds, setting
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """The right-wall follow (thesis 3.3; the text's values by default)."""
+    """The right-wall follow (thesis 3.3; the text's values by default, and two additions:
+    listening at the start, and going into corners sharper than a right angle)."""
 
     SECTION: ClassVar[str] = "planner"
 
@@ -54,6 +59,9 @@ class PlannerSettings:
         0.5, "walls heard at the current pose with at least this first-order confidence keep the robot off them "
         "before the map holds them (above 1: only mapped walls)", low=0.0,
     )
+    sharp_turn_distance_m: float = setting(
+        0.65, "at a corner sharper than a right angle, turn only when the wall ahead is nearer than this (m)", above=0.0
+    )
     start_listens: int = setting(
         20, "measurements at the known start pose before the first move (they fix the map's orientation)", low=0
     )
@@ -62,13 +70,22 @@ class PlannerSettings:
         check_bounds(self)
 
 
-THESIS_TEXT = PlannerSettings()
-THESIS_APPENDIX = PlannerSettings(right_distance_m=1.0, max_step_m=0.2, turn_distance_m=1.0)
+#: The thesis's planner as its text gives it (and its appendix's code): turning at every corner
+#: at the distance it follows walls, and moving from the first step.
+THESIS_TEXT = PlannerSettings(sharp_turn_distance_m=1.5, start_listens=0)
+THESIS_APPENDIX = PlannerSettings(right_distance_m=1.0, max_step_m=0.2, turn_distance_m=1.0, sharp_turn_distance_m=1.0, start_listens=0)
 #: A wall counts as "on the right" when its normal, seen from the robot, lies within this
 #: angle of pointing left (+y), and "ahead" within the wider one of pointing back (-x): the
 #: sectors overlap, so a corner met at 45 degrees still has a wall ahead to turn along.
 RIGHT_SECTOR_RAD = np.deg2rad(45.0)
 AHEAD_SECTOR_RAD = np.deg2rad(60.0)
+#: A corner whose walls' normals differ by more than this is sharper than a right angle (with
+#: 10 degrees to spare for the map's errors), and by more than PARALLEL_RAD the walls face each
+#: other across the room (a corridor's, a box's) rather than meeting ahead.
+SHARP_CORNER_RAD = np.deg2rad(100.0)
+PARALLEL_RAD = np.deg2rad(175.0)
+#: Within this of `sharp_turn_distance_m` the robot has gone far enough into a sharp corner (m).
+SHARP_REACHED_M = 0.05
 VERTICAL_LIMIT = 0.3  # |n_z| of a wall, not the floor or ceiling
 #: A wall is heard only where the robot's foot on it lies on it, so its heard extent ends
 #: short of its true end; it counts this much further (m).
@@ -120,7 +137,7 @@ def _along(planes: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def plan(
-    pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = THESIS_TEXT, *, blocked: bool = False,
+    pose: NDArray[np.float64], walls: NDArray[np.float64], settings: PlannerSettings = PlannerSettings(), *, blocked: bool = False,
     extents: NDArray[np.float64] | None = None, heard: NDArray[np.float64] | None = None,
 ) -> tuple[float, float]:
     """The next move (forward_m, turn_rad) from `pose` (x, y, z, heading) given the mapped
@@ -177,8 +194,28 @@ def _follow(pose: NDArray[np.float64], view: _Walls, settings: PlannerSettings) 
     beside = view.beside(pose[:2], SEGMENT_MARGIN_M)
     right = np.flatnonzero(on_right & beside & (distances < settings.right_search_m))
     ahead = np.flatnonzero((np.abs(np.array([_wrap(b - np.pi) for b in bearing])) < AHEAD_SECTOR_RAD) & beside)
-    if ahead.size and distances[ahead].min() < settings.turn_distance_m:
-        wall = ahead[np.argmin(distances[ahead])]
+    near = ahead[distances[ahead] < settings.turn_distance_m]
+    if right.size:
+        # a corner sharper than a right angle may hide a short wall between its two walls, one
+        # the robot turning at the usual distance is never in front of: go into the corner, to
+        # `sharp_turn_distance_m` from both walls, before turning (the wall ahead or, in a
+        # corner sharper still, the wall on the left coming closer)
+        followed = right[np.argmin(distances[right])]
+        angle = np.arctan2(normals[:, 1], normals[:, 0])
+        turn_at = np.abs([_wrap(a - angle[followed]) for a in angle])  # 180 degrees less the corner's angle
+        sharp_corner = (turn_at > SHARP_CORNER_RAD) & (turn_at < PARALLEL_RAD)
+        deep = distances < settings.sharp_turn_distance_m + SHARP_REACHED_M
+        closing = normals @ np.array([np.cos(heading), np.sin(heading)]) < 0.0
+        sharp = np.flatnonzero(sharp_corner & closing & beside & (distances < settings.turn_distance_m) & ~deep)
+        near = near[~sharp_corner[near] | deep[near]]
+        if sharp.size and not near.size:
+            pair = vertical[[followed, sharp[np.argmin(distances[sharp])]]]
+            target = np.linalg.solve(pair[:, :2], settings.sharp_turn_distance_m - pair[:, 2] * pose[2] - pair[:, 3])
+            to_target = target - pose[:2]
+            turn = _wrap(np.arctan2(to_target[1], to_target[0]) - heading)
+            return _safe(pose, view, min(settings.max_step_m, float(np.linalg.norm(to_target))), turn, settings)
+    if near.size:
+        wall = near[np.argmin(distances[near])]
         # turn left until the wall ahead lies on the right: heading along it, normal to the left
         turn = _wrap(np.arctan2(normals[wall, 1], normals[wall, 0]) - np.pi / 2 - heading)
         return _safe(pose, view, settings.max_step_m, turn, settings)

@@ -10,6 +10,7 @@ import pytest
 
 from frontend import mls
 from frontend.array import DEFAULT_ARRAY
+from evaluation.ideal_hearing import drive_with_ideal_ears
 from evaluation.scoring import perimeter_coverage
 from evaluation.simulated_world import SimulatedWorld
 from sim import OdometryNoise, PolygonRoom, Pose, ShoeboxRoom
@@ -18,7 +19,7 @@ from slam.phantoms import explained_as_image, mirror
 from slam.factor_graph import FactorGraphBackend
 from slam.geometry import PlanarMotion, plane_covariance, plane_from_wall_point
 from slam.loop import heard_walls, run_online
-from slam.planner import plan
+from slam.planner import THESIS_TEXT, plan
 
 
 def _gate(world_plane, pose: gtsam.Pose3, pose_covariance, wall_point, covariance):
@@ -347,6 +348,27 @@ def test_planner_never_collides_nor_comes_within_half_a_metre(seed):
     assert world.collisions == 0
     # and it goes round: never stuck against a wall, never turning on the spot
     assert perimeter_coverage(room, np.array([[p.x, p.y] for p in world.truth])) >= 0.95
+
+
+@pytest.mark.parametrize("floor_plan, start, heading_deg", [
+    # two rooms of benchmarks/bench_hybrid_rooms.py (polygon draws 5 and 0, room 4 of each)
+    (((3.594, 6.605), (0.5, 0.605), (3.575, 0.5), (4.949, 2.182), (4.869, 4.55)), (3.654, 3.075, 1.243), -117.66),
+    (((0.5, 2.895), (5.176, 0.5), (9.206, 3.722), (7.467, 5.109), (2.085, 4.318)), (6.02, 2.789, 0.829), 62.54),
+])
+def test_a_short_wall_cutting_off_a_sharp_corner_is_driven_in_front_of(floor_plan, start, heading_deg):
+    """The last wall of each room (2.4 m between corners of 59 and 150 degrees; 2.1 m between
+    69 and 146) cuts off the sharp corner its neighbours would make. The thesis's planner turns
+    1.5 m from both neighbours, where the perpendicular to that wall misses it, so it hears
+    no first-order echo of it in 250 steps; going into sharp corners it stands in front of it
+    at dozens of poses, and keeps half a metre from every wall."""
+    room = PolygonRoom(floor_plan, 3.0)
+    pose = Pose(*start, np.deg2rad(heading_deg))
+    thesis = drive_with_ideal_ears(room, pose, 250, np.random.default_rng(0),
+                                   settings=dataclasses.replace(THESIS_TEXT, start_listens=20))
+    assert thesis.sightings[-1] == 0 and np.all(thesis.sightings[:-1] >= 50)
+    run = drive_with_ideal_ears(room, pose, 250, np.random.default_rng(0))
+    assert np.all(run.sightings >= 20)
+    assert run.collisions == 0 and run.clearance_m(room) >= 0.5
 
 
 @pytest.mark.parametrize("heading_deg", [-158.0, 0.0, 45.0, 100.0])
