@@ -4,7 +4,7 @@ A first-order echo comes back only from where the perpendicular from the robot m
 wall, so a wall the path is never in front of cannot be mapped. The rooms and starts are
 `bench_hybrid_rooms.py`'s (KIND `polygon` or `shoebox`); each is driven 250 steps with 2 % / 2
 deg/m odometry by this project's planner and by the thesis's (which turns at every corner 1.5
-m from both walls). A wall counts as faced when it was in front of the robot, within 4 m, at
+m from both walls), both listening 20 times at the start. A wall counts as faced when it was in front of the robot, within 4 m, at
 three poses or more (what confirms it on the map). Prints, per planner, the rooms with a wall
 never faced, the walls faced against all the rooms' walls (the bound: every one), the least
 clearance and the collisions; then each room where the two differ.

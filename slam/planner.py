@@ -60,7 +60,8 @@ class PlannerSettings:
         "before the map holds them (above 1: only mapped walls)", low=0.0,
     )
     sharp_turn_distance_m: float = setting(
-        0.65, "at a corner sharper than a right angle, turn only when the wall ahead is nearer than this (m)", above=0.0
+        0.65, "at a corner sharper than a right angle, go in to this distance from both walls before turning (m; "
+        "at turn_distance_m or more, turn there as at any corner)", above=0.0
     )
     start_listens: int = setting(
         20, "measurements at the known start pose before the first move (they fix the map's orientation)", low=0
