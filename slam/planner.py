@@ -202,8 +202,7 @@ def _follow(pose: NDArray[np.float64], view: _Walls, settings: PlannerSettings) 
         # `sharp_turn_distance_m` from both walls, before turning (the wall ahead or, in a
         # corner sharper still, the wall on the left coming closer)
         followed = right[np.argmin(distances[right])]
-        angle = np.arctan2(normals[:, 1], normals[:, 0])
-        turn_at = np.abs([_wrap(a - angle[followed]) for a in angle])  # 180 degrees less the corner's angle
+        turn_at = np.abs([_wrap(b - bearing[followed]) for b in bearing])  # 180 degrees less the corner's angle
         sharp_corner = (turn_at > SHARP_CORNER_RAD) & (turn_at < PARALLEL_RAD)
         deep = distances < settings.sharp_turn_distance_m + SHARP_REACHED_M
         closing = normals @ np.array([np.cos(heading), np.sin(heading)]) < 0.0
